@@ -1,0 +1,242 @@
+"""Frozen, validated configuration of the street course, the drone and the environment.
+
+Every length is in metres, every time in seconds, every angle in degrees unless the name says otherwise.
+All values are JSON-serialisable so a run can write its resolved config next to its outputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from dataclasses import dataclass, field
+
+
+class ActionMode(str, enum.Enum):
+    """How the environment reads an action."""
+
+    VELOCITY = "velocity"  # continuous (forward m/s, lateral m/s, yaw rate rad/s) in the body frame
+    DISCRETE = "discrete"  # the paper's Discrete(4) {LEFT, FORWARD, RIGHT, REVERSE}
+
+
+def _require(condition: bool, name: str, message: str) -> None:
+    if not condition:
+        raise ValueError(f"{name}: {message}")
+
+
+@dataclass(frozen=True)
+class CourseConfig:
+    """The 100 m street with parked cars (paper, "Policy Network" section)."""
+
+    length_m: float = 100.0
+    """Distance from the start (x = 0) to the goal line, along the street."""
+    track_half_width_m: float = 5.0
+    """Flyable track is |y| <= this; beyond it the episode ends out of bounds."""
+    road_half_width_m: float = 6.0
+    """Half width of the asphalt; sidewalks, lawns and houses lie beyond it."""
+    car_x_m: tuple[float, ...] = (20.0, 35.0, 50.0, 65.0, 80.0, 95.0)
+    """Longitudinal centres of the parked cars."""
+    car_lateral_range_m: float = 3.5
+    """Each car's lateral centre is drawn uniformly from [-this, +this] every episode."""
+    car_yaw_jitter_deg: float = 4.0
+    """Each car's heading is drawn uniformly from [-this, +this] (parked not quite parallel)."""
+    altitude_m: float = 0.75
+    """Height the drone holds (about half a car's height)."""
+
+    def __post_init__(self) -> None:
+        _require(self.length_m > 0, "length_m", f"must be positive, got {self.length_m}")
+        _require(
+            self.track_half_width_m > 0,
+            "track_half_width_m",
+            f"must be positive (the track is |y| <= track_half_width_m), got {self.track_half_width_m}",
+        )
+        _require(
+            self.road_half_width_m >= self.track_half_width_m,
+            "road_half_width_m",
+            f"must be >= track_half_width_m ({self.track_half_width_m}), got {self.road_half_width_m}",
+        )
+        _require(
+            0 <= self.car_lateral_range_m <= self.track_half_width_m,
+            "car_lateral_range_m",
+            f"must lie in [0, track_half_width_m], got {self.car_lateral_range_m}",
+        )
+        _require(self.altitude_m > 0.3, "altitude_m", f"must be > 0.3 (drone radius), got {self.altitude_m}")
+        object.__setattr__(self, "car_x_m", tuple(float(x) for x in self.car_x_m))
+        _require(len(self.car_x_m) <= 12, "car_x_m", f"at most 12 cars are modelled, got {len(self.car_x_m)}")
+
+
+@dataclass(frozen=True)
+class DroneConfig:
+    """A ~1 kg quadrotor (AirSim's default quad) and its cascaded velocity controller."""
+
+    mass_kg: float = 1.0
+    arm_m: float = 0.23
+    """Rotor distance from the centre (X configuration)."""
+    collision_radius_m: float = 0.25
+    """Radius of the sphere that touches the world; any contact is a collision."""
+    max_thrust_per_rotor_n: float = 6.0
+    motor_time_constant_s: float = 0.02
+    yaw_torque_per_thrust_m: float = 0.016
+    """Reaction torque about z per newton of rotor thrust."""
+    velocity_gain: float = 4.0
+    """Velocity loop: commanded acceleration = gain * velocity error (1/s)."""
+    max_horizontal_accel_mps2: float = 6.0
+    attitude_gain: float = 10.0
+    """Attitude loop: commanded body rate = gain * angle error (1/s)."""
+    rate_gain: float = 40.0
+    """Rate loop: commanded angular acceleration = gain * rate error (1/s)."""
+    yaw_gain: float = 4.0
+    altitude_gain: float = 6.0
+    altitude_damping: float = 4.0
+    max_tilt_deg: float = 35.0
+
+    def __post_init__(self) -> None:
+        for name in (
+            "mass_kg",
+            "arm_m",
+            "collision_radius_m",
+            "max_thrust_per_rotor_n",
+            "motor_time_constant_s",
+            "velocity_gain",
+            "max_horizontal_accel_mps2",
+            "attitude_gain",
+            "rate_gain",
+            "yaw_gain",
+            "altitude_gain",
+            "altitude_damping",
+        ):
+            value = getattr(self, name)
+            _require(value > 0, name, f"must be positive, got {value}")
+        _require(
+            4 * self.max_thrust_per_rotor_n > 1.5 * 9.81 * self.mass_kg,
+            "max_thrust_per_rotor_n",
+            "four rotors must lift at least 1.5x the weight",
+        )
+        _require(0 < self.max_tilt_deg < 80, "max_tilt_deg", f"must lie in (0, 80), got {self.max_tilt_deg}")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The forward camera (AirSim's default 256x144, 90 deg horizontal FOV)."""
+
+    width_px: int = 256
+    height_px: int = 144
+    horizontal_fov_deg: float = 90.0
+    pitch_up_deg: float = 8.0
+    """Camera tilt above the horizon. Level, the ground 4 m ahead would fill the lower of the middle three
+    depth rows that the paper's rules read; 8 deg puts it beyond 16 m there."""
+    gimbal_stabilised: bool = True
+    """Hold roll and pitch level (yaw follows the body), as AirSim's gimbal setting does."""
+    depth_block_px: int = 16
+    """Side of the square pixel block min-pooled into one depth cell (paper: 16 -> 9x16)."""
+    max_depth_m: float = 30.0
+    """Depth cells are clipped to [0, max_depth_m]; the sky reads as max_depth_m."""
+    forward_offset_m: float = 0.12
+    """Camera position ahead of the drone's centre."""
+
+    def __post_init__(self) -> None:
+        _require(self.width_px > 0, "width_px", f"must be positive, got {self.width_px}")
+        _require(self.height_px > 0, "height_px", f"must be positive, got {self.height_px}")
+        _require(self.depth_block_px > 0, "depth_block_px", f"must be positive, got {self.depth_block_px}")
+        for name, size in (("width_px", self.width_px), ("height_px", self.height_px)):
+            _require(
+                size % self.depth_block_px == 0,
+                name,
+                f"{size} px is not divisible by depth_block_px={self.depth_block_px}; the depth min-pooling "
+                f"needs whole blocks (e.g. 256x144 with 16 px blocks gives the paper's 9x16 map)",
+            )
+        _require(0 < self.horizontal_fov_deg < 170, "horizontal_fov_deg", f"must lie in (0, 170), got {self.horizontal_fov_deg}")
+        _require(self.max_depth_m > 0, "max_depth_m", f"must be positive, got {self.max_depth_m}")
+
+    @property
+    def depth_shape(self) -> tuple[int, int]:
+        """(rows, cols) of the min-pooled depth map."""
+        return self.height_px // self.depth_block_px, self.width_px // self.depth_block_px
+
+    @property
+    def vertical_fov_deg(self) -> float:
+        half = math.radians(self.horizontal_fov_deg) / 2
+        return math.degrees(2 * math.atan(math.tan(half) * self.height_px / self.width_px))
+
+    @property
+    def focal_px(self) -> float:
+        """Pinhole focal length in pixels."""
+        return (self.width_px / 2) / math.tan(math.radians(self.horizontal_fov_deg) / 2)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything the street-course environment needs; `monoavoid.make_env(**overrides)` builds one."""
+
+    course: CourseConfig = field(default_factory=CourseConfig)
+    drone: DroneConfig = field(default_factory=DroneConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    action_mode: ActionMode = ActionMode.VELOCITY
+    control_dt_s: float = 0.1
+    """Setpoints change at 10 Hz (the paper's rate)."""
+    physics_substeps: int = 25
+    """Physics steps per control step (0.1 s / 25 = 4 ms)."""
+    collision_penalty: float = 20.0
+    """lambda: reward on collision or out of bounds is -lambda (paper: 20, 30, 40)."""
+    max_nominal_steps: int = 600
+    """Timeout over steps flown by the nominal pilot (see DESIGN.md: contingency steps do not count)."""
+    max_total_steps: int = 1200
+    """Hard cap on all steps of an episode."""
+    kinematics_noise_std: float = 0.0
+    """Std of Gaussian noise added to every kinematics entry (odometry noise); 0 = exact."""
+
+    def __post_init__(self) -> None:
+        try:
+            mode = ActionMode(self.action_mode)
+        except ValueError:
+            choices = ", ".join(repr(m.value) for m in ActionMode)
+            raise ValueError(f"action_mode: unknown mode {self.action_mode!r}; choose one of {choices}") from None
+        object.__setattr__(self, "action_mode", mode)
+        _require(self.control_dt_s > 0, "control_dt_s", f"must be positive, got {self.control_dt_s}")
+        _require(self.physics_substeps >= 1, "physics_substeps", f"must be >= 1, got {self.physics_substeps}")
+        _require(self.collision_penalty >= 0, "collision_penalty", f"must be >= 0, got {self.collision_penalty}")
+        _require(self.max_nominal_steps >= 1, "max_nominal_steps", f"must be >= 1, got {self.max_nominal_steps}")
+        _require(
+            self.max_total_steps >= self.max_nominal_steps,
+            "max_total_steps",
+            f"must be >= max_nominal_steps ({self.max_nominal_steps}), got {self.max_total_steps}",
+        )
+        _require(self.kinematics_noise_std >= 0, "kinematics_noise_std", f"must be >= 0, got {self.kinematics_noise_std}")
+
+    @property
+    def physics_dt_s(self) -> float:
+        return self.control_dt_s / self.physics_substeps
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable dict of the resolved config."""
+        out = dataclasses.asdict(self)
+        out["action_mode"] = self.action_mode.value
+        return out
+
+    @classmethod
+    def from_overrides(cls, **overrides: object) -> "EnvConfig":
+        """Build a config from flat keyword overrides, routing each to its component.
+
+        ``EnvConfig.from_overrides(track_half_width_m=4, collision_penalty=30)`` sets the course's track width
+        and the env's penalty. Unknown names raise ValueError listing the valid ones.
+        """
+        parts: dict[str, dict[str, object]] = {"course": {}, "drone": {}, "camera": {}}
+        top: dict[str, object] = {}
+        component_types = {"course": CourseConfig, "drone": DroneConfig, "camera": CameraConfig}
+        top_names = {f.name for f in dataclasses.fields(cls)}
+        for key, value in overrides.items():
+            if key in top_names:
+                top[key] = value
+                continue
+            for part, ctype in component_types.items():
+                if key in {f.name for f in dataclasses.fields(ctype)}:
+                    parts[part][key] = value
+                    break
+            else:
+                valid = sorted(top_names | {f.name for t in component_types.values() for f in dataclasses.fields(t)})
+                raise ValueError(f"unknown config field {key!r}; valid fields: {', '.join(valid)}")
+        for part, ctype in component_types.items():
+            if parts[part]:
+                base = top.get(part, ctype())
+                top[part] = dataclasses.replace(base, **parts[part])  # type: ignore[arg-type]
+        return cls(**top)  # type: ignore[arg-type]

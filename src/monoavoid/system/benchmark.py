@@ -1,0 +1,127 @@
+"""`monoavoid benchmark`: environment speed and memory figures (medians), as JSON.
+
+Speed targets are checked here, not in timed tests: these machines are shared and noisy.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from monoavoid.sim.actions import velocity_action
+from monoavoid.sim.env import StreetCourseEnv
+
+
+@dataclass(frozen=True)
+class BenchmarkConfig:
+    steps: int = 300
+    """Env steps timed (camera on)."""
+    resets: int = 300
+    """Resets for the reset time and the memory-growth figure."""
+    one_core: bool = True
+    """Pin this process (and the renderer's threads) to one CPU core."""
+    seed: int = 0
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as info:
+            for line in info:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def run_env_benchmark(config: BenchmarkConfig) -> dict:
+    if config.one_core and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    env = StreetCourseEnv()
+    rng = np.random.default_rng(config.seed)
+    env.reset(seed=config.seed)
+    step_s, physics_s, render_s = [], [], []
+    model, data = env.model, env.data
+    for i in range(config.steps):
+        command = velocity_action(3.0, rng.uniform(-1.0, 1.0))
+        start = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(command)
+        step_s.append(time.perf_counter() - start)
+        if terminated or truncated:
+            env.reset(seed=config.seed + i + 1)
+    # Physics and rendering alone, on the same scene.
+    env.reset(seed=config.seed)
+    for _ in range(100):
+        start = time.perf_counter()
+        env.controller.set_command(3.0, 0.0, 0.0)
+        for _ in range(env.config.physics_substeps):
+            data.ctrl[:] = env.controller.thrusts(data.qpos, data.qvel)
+            mujoco.mj_step(model, data)
+        physics_s.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        env._place_cameras()
+        env.renderer.render_front(data)
+        render_s.append(time.perf_counter() - start)
+    reset_s = []
+    rss_after_10 = None
+    for i in range(config.resets):
+        start = time.perf_counter()
+        env.reset(seed=config.seed + 1000 + i)
+        reset_s.append(time.perf_counter() - start)
+        if i == 9:
+            rss_after_10 = _rss_mb()
+    rss_end = _rss_mb()
+    env.close()
+    step_ms = float(np.median(step_s) * 1e3)
+    return {
+        "env_step_ms_median": step_ms,
+        "env_steps_per_s": 1000.0 / step_ms,
+        "env_steps_per_s_mean": float(len(step_s) / np.sum(step_s)),
+        "render_ms_median": float(np.median(render_s) * 1e3),
+        "physics_ms_per_control_step_median": float(np.median(physics_s) * 1e3),
+        "reset_ms_median": float(np.median(reset_s) * 1e3),
+        "reset_ms_p95": float(np.percentile(reset_s, 95) * 1e3),
+        "rss_mb_after_10_resets": rss_after_10,
+        "rss_mb_after_all_resets": rss_end,
+        "rss_growth_mb": None if rss_after_10 is None else rss_end - rss_after_10,
+        "resets": config.resets,
+        "steps": config.steps,
+    }
+
+
+def machine_info(one_core: bool) -> dict:
+    return {
+        "cpu": _cpu_name(),
+        "logical_cpus": os.cpu_count(),
+        "pinned_to_one_core": one_core,
+        "python": platform.python_version(),
+        "mujoco": mujoco.__version__,
+        "gl_backend": os.environ.get("MUJOCO_GL"),
+    }
+
+
+def run_benchmark(config: BenchmarkConfig, json_path: str | Path | None = None) -> dict:
+    results = {"machine": machine_info(config.one_core), "env": run_env_benchmark(config)}
+    if json_path is not None:
+        path = Path(json_path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(json.dumps(results, indent=2))
+        tmp.replace(path)
+    return results

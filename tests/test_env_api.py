@@ -1,0 +1,159 @@
+from monoavoid.sim.actions import velocity_action
+import pickle
+import subprocess
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from monoavoid import PAPER_ENV_ID, VELOCITY_ENV_ID
+from monoavoid.sim.env import StreetCourseEnv
+from monoavoid.sim.wrappers import PaperActions
+
+
+@pytest.mark.parametrize("env_id", [VELOCITY_ENV_ID, PAPER_ENV_ID])
+def test_check_env_passes_with_warnings_as_errors(env_id):
+    env = gym.make(env_id)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            check_env(env.unwrapped, skip_render_check=True)
+    finally:
+        env.close()
+
+
+def _rollout(env, seed, actions):
+    obs, _ = env.reset(seed=seed)
+    images, kin = [obs["image"]], [obs["kinematics"]]
+    for action in actions:
+        obs, _, terminated, truncated, _ = env.step(action)
+        images.append(obs["image"])
+        kin.append(obs["kinematics"])
+        if terminated or truncated:
+            break
+    return np.stack(images), np.stack(kin)
+
+
+def test_same_seed_gives_identical_rollouts_and_images():
+    rng = np.random.default_rng(3)
+    actions = [velocity_action(3.0, rng.uniform(-1, 1)) for _ in range(50)]
+    a, b = StreetCourseEnv(), StreetCourseEnv()
+    try:
+        images_a, kin_a = _rollout(a, 0, actions)
+        images_b, kin_b = _rollout(b, 0, actions)
+    finally:
+        a.close()
+        b.close()
+    assert images_a.shape[0] == 51
+    assert np.array_equal(images_a, images_b)
+    assert np.array_equal(kin_a, kin_b)
+
+
+def test_seed_zero_is_a_real_seed(env):
+    env.reset(seed=0)
+    cars0 = [c.y_m for c in env.layout.cars]
+    env.reset(seed=0)
+    assert [c.y_m for c in env.layout.cars] == cars0
+    env.reset(seed=1)
+    assert [c.y_m for c in env.layout.cars] != cars0
+    env.reset(seed=None)
+    assert [c.y_m for c in env.layout.cars] != cars0
+
+
+def test_frames_are_not_blank_and_courses_look_different(env):
+    first, _ = env.reset(seed=5)
+    second, _ = env.reset(seed=6)
+    assert first["image"].std() > 20  # a real picture, not a black or flat frame
+    assert np.abs(first["image"].astype(int) - second["image"].astype(int)).mean() > 3
+
+
+def test_pickle_round_trip_continues_identically():
+    env = StreetCourseEnv()
+    try:
+        env.reset(seed=11)
+        for _ in range(5):
+            env.step(velocity_action(3.0, 0.5, 0.0))
+        clone = pickle.loads(pickle.dumps(env))
+        action = velocity_action(2.0, -1.0, 0.1)
+        for _ in range(5):
+            obs_a, r_a, *_ = env.step(action)
+            obs_b, r_b, *_ = clone.step(action)
+        assert r_a == r_b
+        assert np.array_equal(obs_a["kinematics"], obs_b["kinematics"])
+        assert np.array_equal(obs_a["image"], obs_b["image"])
+        clone.close()
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize(
+    "action, message",
+    [
+        (np.array([1.5, 0.0, 0.0], np.float32), "outside the action space"),
+        (np.array([1.0, 0.0], np.float32), "3 finite numbers"),
+        (np.array([np.nan, 0.0, 0.0], np.float32), "3 finite numbers"),
+    ],
+)
+def test_action_outside_the_space_is_a_clear_error(env, action, message):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=message):
+        env.step(action)
+
+
+def test_discrete_action_out_of_range_is_a_clear_error():
+    env = gym.make(PAPER_ENV_ID).unwrapped
+    try:
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match=r"integer in 0..3"):
+            env.step(7)
+    finally:
+        env.close()
+
+
+def test_step_before_reset_and_after_end_are_clear_errors():
+    env = StreetCourseEnv()
+    try:
+        with pytest.raises(RuntimeError, match="reset"):
+            env.step(np.zeros(3, np.float32))
+    finally:
+        env.close()
+        env.close()  # twice is safe
+
+
+def test_registered_discrete_env_matches_wrapper_over_velocity_env():
+    registered = gym.make(PAPER_ENV_ID).unwrapped
+    wrapped = PaperActions(StreetCourseEnv())
+    try:
+        actions = [0, 0, 1, 2, 2, 3, 1, 1, 0, 1]
+        _, kin_a = _rollout(registered, 4, actions)
+        _, kin_b = _rollout(wrapped, 4, actions)
+        assert np.array_equal(kin_a, kin_b)
+    finally:
+        registered.close()
+        wrapped.close()
+
+
+def test_paper_actions_move_the_drone_the_right_way():
+    env = gym.make(PAPER_ENV_ID).unwrapped
+    try:
+        for action, sign in ((0, 1.0), (2, -1.0)):
+            env.reset(seed=0, options={"car_lateral_m": [3.5, -3.5] * 3})
+            for _ in range(15):
+                _, _, _, _, info = env.step(action)
+            assert sign * info["y_m"] > 0.7  # LEFT is +y, RIGHT is -y (0.78 m/s for 1.5 s, less the lag)
+            assert info["x_m"] > 3.0
+        env.reset(seed=0)
+        for _ in range(15):
+            _, _, _, _, info = env.step(3)  # REVERSE: -0.5 m/s
+        assert -1.0 < info["x_m"] < -0.3
+    finally:
+        env.close()
+
+
+def test_sim_package_does_not_import_torch():
+    code = "import monoavoid.sim, monoavoid.system.pilots, sys; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

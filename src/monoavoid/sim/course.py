@@ -1,7 +1,7 @@
 """What varies from one episode to the next, drawn from the episode's generator (pure numpy, no MuJoCo).
 
 A `CourseLayout` is the complete, serialisable description of one course: where each car is parked, which
-model and paint it has, how the houses, trees and light look. The scene applies it by moving bodies and
+model and paint it has, which street plan (houses and trees) is shown, how it is tinted and lit. The scene applies it by moving bodies and
 swapping materials, never by rebuilding the model (rebuilding costs ~270 ms and leaks; moving costs nothing).
 """
 
@@ -70,11 +70,9 @@ class CourseLayout:
     """Everything drawn for one episode."""
 
     cars: tuple[CarPlacement, ...]
-    house_material: tuple[int, ...]
-    house_tint: tuple[float, ...]
-    house_shift_m: tuple[float, ...]
-    tree_shift_m: tuple[tuple[float, float], ...]
-    tree_tint: tuple[tuple[float, float, float], ...]
+    street_plan: int
+    facade_tint: tuple[tuple[float, float, float], ...]
+    foliage_tint: tuple[float, float, float]
     road_material: int
     sun_azimuth_deg: float
     sun_elevation_deg: float
@@ -87,6 +85,7 @@ class CourseLayout:
                 {"x_m": c.x_m, "y_m": c.y_m, "yaw_deg": c.yaw_deg, "model": CAR_MODELS[c.model].name}
                 for c in self.cars
             ],
+            "street_plan": self.street_plan,
             "road_material": self.road_material,
             "sun_azimuth_deg": self.sun_azimuth_deg,
             "sun_elevation_deg": self.sun_elevation_deg,
@@ -96,9 +95,8 @@ class CourseLayout:
 def sample_layout(
     config: CourseConfig,
     rng: np.random.Generator,
-    n_houses: int,
+    n_plans: int,
     n_facades: int,
-    n_trees: int,
     n_roads: int,
     car_lateral_m: list[float] | None = None,
     car_yaw_deg: list[float] | None = None,
@@ -129,11 +127,9 @@ def sample_layout(
     )
     return CourseLayout(
         cars=cars,
-        house_material=tuple(int(v) for v in rng.integers(0, n_facades, n_houses)),
-        house_tint=tuple(float(v) for v in rng.uniform(0.75, 1.0, n_houses)),
-        house_shift_m=tuple(float(v) for v in rng.uniform(-1.5, 1.5, n_houses)),
-        tree_shift_m=tuple((float(a), float(b)) for a, b in rng.uniform(-1.5, 1.5, (n_trees, 2))),
-        tree_tint=tuple(tuple(float(v) for v in t) for t in rng.uniform(0.7, 1.0, (n_trees, 3))),
+        street_plan=int(rng.integers(0, n_plans)),
+        facade_tint=tuple(tuple(float(v) for v in t) for t in rng.uniform(0.7, 1.0, (n_facades, 3))),
+        foliage_tint=tuple(float(v) for v in rng.uniform(0.65, 1.0, 3)),
         road_material=int(rng.integers(0, n_roads)),
         sun_azimuth_deg=float(rng.uniform(0, 360)),
         sun_elevation_deg=float(rng.uniform(25, 70)),

@@ -128,9 +128,8 @@ class StreetCourseEnv(gym.Env):
         self.layout = sample_layout(
             self.config.course,
             self.np_random,
-            n_houses=self.handles.n_houses,
-            n_facades=len(self.handles.facade_materials),
-            n_trees=self.handles.n_trees,
+            n_plans=self.handles.n_plans,
+            n_facades=self.handles.n_facades,
             n_roads=len(self.handles.road_materials),
             car_lateral_m=options.get("car_lateral_m"),
             car_yaw_deg=options.get("car_yaw_deg"),

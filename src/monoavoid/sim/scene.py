@@ -18,47 +18,91 @@ import numpy as np
 
 from monoavoid.sim.config import EnvConfig
 from monoavoid.sim.course import CAR_MODELS, CourseLayout
+from monoavoid.sim.meshes import Mesh
 from monoavoid.sim.textures import FACADE_STYLES, ROAD_SHADES, build_texture_assets
 
 DRONE_VISUAL_GROUP = 2  # hidden from the drone's own camera, shown in the chase view
-HIDDEN_GROUP = 5  # parked (unused) cars: skipped by every view, which saves most of the render time
+HIDDEN_GROUP = 5  # unused cars and street plans: skipped by every view
+COLLISION_GROUP = 3  # collision-only geoms: never drawn (MjvOption shows groups 0-2 by default)
+CAR_CLEARANCE_M = 0.22
 CHASE_SIZE_PX = (512, 288)
 PARKED_X_M = -400.0  # unused cars wait here, far behind the camera
 SOLID = 'contype="0" conaffinity="1"'
 VISUAL = 'contype="0" conaffinity="0"'
 # Houses and trees stand beyond the road (>= 5 m past the largest allowed track), so the out-of-bounds check
-# always ends an episode before the drone could touch them: leaving them out of collision detection halves
-# the cost of a physics step.
+# always ends an episode before the drone could touch them: they are drawn but not collided with.
 UNREACHABLE = VISUAL
+
+
+N_SCENERY_VARIANTS = 6  # street plans (house and tree placements); each episode shows one
 
 
 @dataclass(frozen=True)
 class StaticLayout:
-    """Fixed positions of houses and trees (episode draws shift and tint them)."""
+    """Houses and trees of one street plan."""
 
-    houses: tuple[tuple[float, float, float, float, float], ...]  # x, y, half_x, half_y, half_z
+    houses: tuple[tuple[float, float, float, float, float, int], ...]  # x, y, half_x, half_y, half_z, facade
     trees: tuple[tuple[float, float, float], ...]  # x, y, crown radius
 
 
-def static_layout(config: EnvConfig) -> StaticLayout:
+def static_layout(config: EnvConfig, variant: int) -> StaticLayout:
+    """Street plan `variant` (a fixed draw: the plans are part of the model, the episode picks one)."""
     course = config.course
     start, end = -40.0, course.length_m + 45.0
     houses = []
     trees = []
-    rng = np.random.default_rng(7)  # fixed street plan; per-episode variety comes from CourseLayout
+    rng = np.random.default_rng(1000 + variant)
     for side in (1.0, -1.0):
-        x = start
+        x = start + rng.uniform(0, 4)
         while x < end:
-            half_x = rng.uniform(4.0, 6.0)
+            half_x = rng.uniform(4.0, 6.5)
+            half_y = rng.uniform(4.0, 5.5)
             half_z = rng.uniform(2.8, 4.2)
-            front = course.road_half_width_m + 10.0 + rng.uniform(0, 2.0)
-            houses.append((x + half_x, side * (front + 4.5), half_x, 4.5, half_z))
-            x += 2 * half_x + rng.uniform(3.0, 6.0)
-        x = start + rng.uniform(0, 6)
+            front = course.road_half_width_m + rng.uniform(9.5, 13.0)
+            facade = int(rng.integers(0, len(FACADE_STYLES)))
+            houses.append((x + half_x, side * (front + half_y), half_x, half_y, half_z, facade))
+            x += 2 * half_x + rng.uniform(3.0, 7.0)
+        x = start + rng.uniform(0, 8)
         while x < end:
-            trees.append((x, side * (course.road_half_width_m + rng.uniform(5.0, 7.5)), rng.uniform(1.3, 2.0)))
-            x += rng.uniform(9.0, 15.0)
+            trees.append((x, side * (course.road_half_width_m + rng.uniform(5.0, 8.0)), rng.uniform(1.2, 2.1)))
+            x += rng.uniform(7.0, 16.0)
     return StaticLayout(tuple(houses), tuple(trees))
+
+
+def scenery_meshes(config: EnvConfig, variant: int) -> dict[str, Mesh]:
+    """Merged meshes of one street plan: one per facade style, roofs, tree crowns, trunks."""
+    layout = static_layout(config, variant)
+    meshes = {f"facade{f}": Mesh() for f in range(len(FACADE_STYLES))}
+    meshes.update(roofs=Mesh(), crowns=Mesh(), trunks=Mesh())
+    for x, y, hx, hy, hz, facade in layout.houses:
+        # The facade texture shows one two-storey front, about 9 m wide: repeat it along long walls.
+        meshes[f"facade{facade}"].add_box((x, y, hz), (hx, hy, hz), uv_scale=(1 / 9.0, 0.0), top=False)
+        meshes["roofs"].add_gable_roof((x, y, 2 * hz), hx + 0.4, hy + 0.4, 2.2)
+    for x, y, r in layout.trees:
+        meshes["trunks"].add_cylinder((x, y, 1.3), 0.16, 1.3, sides=6)
+        meshes["crowns"].add_ellipsoid((x, y, 2.4 + r), (r, r, 1.25 * r))
+    return meshes
+
+
+def car_meshes(model_index: int) -> dict[str, Mesh]:
+    """Visual meshes of one car model in its body frame: paint, glass, dark (wheels, bumpers), lights."""
+    spec = CAR_MODELS[model_index]
+    half_l, half_w = spec.length_m / 2, spec.width_m / 2
+    body_top = CAR_CLEARANCE_M + 0.55 * (spec.height_m - CAR_CLEARANCE_M)
+    cabin_half_h = (spec.height_m - body_top) / 2
+    cabin_x = -0.05 * spec.length_m
+    paint, glass, dark, lights = Mesh(), Mesh(), Mesh(), Mesh()
+    paint.add_box((0, 0, (body_top + CAR_CLEARANCE_M) / 2), (half_l, half_w, (body_top - CAR_CLEARANCE_M) / 2), bottom=True)
+    glass.add_box((cabin_x, 0, body_top + cabin_half_h), (0.27 * spec.length_m, 0.9 * half_w, cabin_half_h), top=False)
+    paint.add_box((cabin_x, 0, spec.height_m - 0.025), (0.28 * spec.length_m, 0.92 * half_w, 0.03), bottom=True)
+    wheel_r = 0.32
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            dark.add_cylinder((sx * 0.33 * spec.length_m, sy * (half_w - 0.14), wheel_r), wheel_r, 0.11, axis="y")
+        dark.add_box((sx * (half_l + 0.01), 0, CAR_CLEARANCE_M + 0.1), (0.04, half_w * 0.98, 0.08))
+        for sy in (-1, 1):
+            lights.add_box((sx * (half_l + 0.012), sy * (half_w - 0.3), body_top - 0.12), (0.015, 0.16, 0.06))
+    return {"paint": paint, "glass": glass, "dark": dark, "lights": lights}
 
 
 def _fmt(*values: float) -> str:
@@ -66,34 +110,25 @@ def _fmt(*values: float) -> str:
 
 
 def _car_body(slot: int, model_index: int) -> str:
+    """A pool car: two collision boxes (never drawn) and four visual meshes (drawn when the car is in use)."""
     spec = CAR_MODELS[model_index]
     half_l, half_w = spec.length_m / 2, spec.width_m / 2
-    clearance = 0.22
-    body_top = clearance + 0.55 * (spec.height_m - clearance)
+    body_top = CAR_CLEARANCE_M + 0.55 * (spec.height_m - CAR_CLEARANCE_M)
     cabin_half_h = (spec.height_m - body_top) / 2
-    wheel_r = 0.32
     name = f"car{slot}_{model_index}"
     parked = _fmt(PARKED_X_M - 12 * (slot * len(CAR_MODELS) + model_index), 0, 0)
+    collide = f'group="{COLLISION_GROUP}" rgba="1 0 1 0.3" {SOLID}'
     geoms = [
-        f'<geom name="{name}_body" type="box" size="{_fmt(half_l, half_w, (body_top - clearance) / 2)}" '
-        f'pos="0 0 {body_top / 2 + clearance / 2:.4g}" material="paint" rgba="0.7 0.1 0.1 1" {SOLID}/>',
+        f'<geom name="{name}_body" type="box" size="{_fmt(half_l, half_w, (body_top - CAR_CLEARANCE_M) / 2)}" '
+        f'pos="0 0 {(body_top + CAR_CLEARANCE_M) / 2:.4g}" {collide}/>',
         f'<geom name="{name}_cabin" type="box" size="{_fmt(0.27 * spec.length_m, 0.9 * half_w, cabin_half_h)}" '
-        f'pos="{-0.05 * spec.length_m:.4g} 0 {body_top + cabin_half_h:.4g}" material="glass" {SOLID}/>',
-        f'<geom name="{name}_roof" type="box" size="{_fmt(0.24 * spec.length_m, 0.88 * half_w, 0.03)}" '
-        f'pos="{-0.05 * spec.length_m:.4g} 0 {spec.height_m - 0.025:.4g}" material="paint" rgba="0.7 0.1 0.1 1" {VISUAL}/>',
+        f'pos="{-0.05 * spec.length_m:.4g} 0 {body_top + cabin_half_h:.4g}" {collide}/>',
     ]
-    for sx in (-1, 1):
-        for sy in (-1, 1):
-            geoms.append(
-                f'<geom type="cylinder" size="{wheel_r} 0.11" euler="90 0 0" '
-                f'pos="{_fmt(sx * 0.33 * spec.length_m, sy * (half_w - 0.14), wheel_r)}" rgba="0.05 0.05 0.05 1" {VISUAL}/>'
-            )
-        light_rgba = "1 1 0.85 1" if sx > 0 else "0.8 0.05 0.05 1"
-        for sy in (-1, 1):
-            geoms.append(
-                f'<geom type="box" size="0.02 0.16 0.06" pos="{_fmt(sx * (half_l - 0.015), sy * (half_w - 0.3), body_top - 0.12)}" '
-                f'rgba="{light_rgba}" {VISUAL}/>'
-            )
+    for part, material in (("paint", "paint"), ("glass", "glass"), ("dark", "tyre"), ("lights", "taillight")):
+        geoms.append(
+            f'<geom name="{name}_{part}" type="mesh" mesh="carmodel{model_index}_{part}" material="{material}" '
+            f'group="{HIDDEN_GROUP}" {VISUAL}/>'
+        )
     return f'<body name="{name}" mocap="true" pos="{parked}">' + "".join(geoms) + "</body>"
 
 
@@ -141,7 +176,6 @@ def rotor_layout(config: EnvConfig) -> tuple[np.ndarray, np.ndarray]:
 def build_scene_xml(config: EnvConfig) -> tuple[str, dict[str, bytes]]:
     """The MJCF text and its texture assets."""
     course, cam, drone = config.course, config.camera, config.drone
-    layout = static_layout(config)
     length = course.length_m
     x_lo, x_hi = -45.0, length + 50.0
     x_mid, x_half = (x_lo + x_hi) / 2, (x_hi - x_lo) / 2
@@ -173,7 +207,13 @@ def build_scene_xml(config: EnvConfig) -> tuple[str, dict[str, bytes]]:
         '<material name="bark" texture="bark" specular="0"/>',
         '<material name="paint" specular="0.6" shininess="0.6" reflectance="0"/>',
         '<material name="glass" rgba="0.12 0.16 0.2 1" specular="0.8" shininess="0.9"/>',
+        '<material name="tyre" rgba="0.06 0.06 0.06 1" specular="0.1"/>',
+        '<material name="taillight" rgba="0.8 0.05 0.05 1" specular="0.5" emission="0.3"/>',
     ]
+    meshes = []
+    for model_index in range(len(CAR_MODELS)):
+        for part, mesh in car_meshes(model_index).items():
+            meshes.append(mesh.mjcf(f"carmodel{model_index}_{part}"))
 
     world = [
         '<light name="sun" directional="true" castshadow="false" pos="0 0 50" dir="0.3 0.2 -1" diffuse="0.7 0.7 0.7" specular="0.2 0.2 0.2"/>',
@@ -185,22 +225,16 @@ def build_scene_xml(config: EnvConfig) -> tuple[str, dict[str, bytes]]:
             f'<geom name="sidewalk_{"l" if side > 0 else "r"}" type="box" size="{_fmt(x_half, sidewalk_w / 2, 0.075)}" '
             f'pos="{_fmt(x_mid, side * (road_w + sidewalk_w / 2), 0.075)}" material="sidewalk" {SOLID}/>'
         )
-    for i, (x, y, hx, hy, hz) in enumerate(layout.houses):
-        world.append(
-            f'<geom name="house{i}" type="box" size="{_fmt(hx, hy, hz)}" pos="{_fmt(x, y, hz)}" material="facade0" rgba="1 1 1 1" {UNREACHABLE}/>'
-        )
-        world.append(
-            f'<geom name="roof{i}" type="box" size="{_fmt(hx + 0.4, hy + 0.4, 0.35)}" pos="{_fmt(x, y, 2 * hz + 0.35)}" '
-            f'material="roof" {UNREACHABLE}/>'
-        )
-    for i, (x, y, r) in enumerate(layout.trees):
-        world.append(
-            f'<geom name="trunk{i}" type="cylinder" size="0.16 1.3" pos="{_fmt(x, y, 1.3)}" material="bark" {UNREACHABLE}/>'
-        )
-        world.append(
-            f'<geom name="crown{i}" type="ellipsoid" size="{_fmt(r, r, 1.25 * r)}" pos="{_fmt(x, y, 2.4 + r)}" rgba="1 1 1 1" '
-            f'material="foliage" {UNREACHABLE}/>'
-        )
+    scenery_materials = {f"facade{f}": f"facade{f}" for f in range(len(FACADE_STYLES))}
+    scenery_materials.update(roofs="roof", crowns="foliage", trunks="bark")
+    for variant in range(N_SCENERY_VARIANTS):
+        group = 0 if variant == 0 else HIDDEN_GROUP
+        for part, mesh in scenery_meshes(config, variant).items():
+            meshes.append(mesh.mjcf(f"plan{variant}_{part}"))
+            world.append(
+                f'<geom name="plan{variant}_{part}" type="mesh" mesh="plan{variant}_{part}" '
+                f'material="{scenery_materials[part]}" rgba="1 1 1 1" group="{group}" {UNREACHABLE}/>'
+            )
     # Buildings closing the street at both ends so the view down the street is never empty sky.
     for x in (x_lo - 5.0, x_hi + 5.0):
         world.append(
@@ -236,6 +270,7 @@ def build_scene_xml(config: EnvConfig) -> tuple[str, dict[str, bytes]]:
     <rgba haze="0.85 0.9 0.95 1"/>
   </visual>
   <asset>
+    {"".join(meshes)}
     {"".join(textures)}
     {"".join(materials)}
   </asset>
@@ -259,84 +294,56 @@ class SceneHandles:
         def mid(name: str) -> int:
             return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, name)
 
-        layout = static_layout(config)
+        def body(name: str) -> int:
+            return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+
+        models = range(len(CAR_MODELS))
         self.n_slots = len(config.course.car_x_m)
-        self.car_mocap = np.array(
-            [
-                [model.body_mocapid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"car{s}_{m}")] for m in range(len(CAR_MODELS))]
-                for s in range(self.n_slots)
-            ]
-        )
-        self.car_geoms = [
-            [np.flatnonzero(model.geom_bodyid == mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"car{s}_{m}"))
-             for m in range(len(CAR_MODELS))]
-            for s in range(self.n_slots)
+        self.car_mocap = np.array([[model.body_mocapid[body(f"car{s}_{m}")] for m in models] for s in range(self.n_slots)])
+        parts = ("paint", "glass", "dark", "lights")
+        self.car_visual_geoms = [[np.array([gid(f"car{s}_{m}_{p}") for p in parts]) for m in models] for s in range(self.n_slots)]
+        self.car_solid_geoms = [[np.array([gid(f"car{s}_{m}_body"), gid(f"car{s}_{m}_cabin")]) for m in models]
+                                for s in range(self.n_slots)]
+        self.car_paint_geoms = [[gid(f"car{s}_{m}_paint") for m in models] for s in range(self.n_slots)]
+        self.plan_facades = [[gid(f"plan{v}_facade{f}") for f in range(len(FACADE_STYLES))] for v in range(N_SCENERY_VARIANTS)]
+        self.plan_geoms = [
+            np.array(self.plan_facades[v] + [gid(f"plan{v}_{p}") for p in ("roofs", "crowns", "trunks")])
+            for v in range(N_SCENERY_VARIANTS)
         ]
-        self.car_solid_geoms = [
-            [gids[model.geom_conaffinity[gids] > 0] for gids in per_slot] for per_slot in self.car_geoms
-        ]
-        self.car_paint_geoms = [
-            [[gid(f"car{s}_{m}_body"), gid(f"car{s}_{m}_roof")] for m in range(len(CAR_MODELS))] for s in range(self.n_slots)
-        ]
-        self.parked_pos = {}
-        self.houses = [gid(f"house{i}") for i in range(len(layout.houses))]
-        self.roofs = [gid(f"roof{i}") for i in range(len(layout.houses))]
-        self.trunks = [gid(f"trunk{i}") for i in range(len(layout.trees))]
-        self.crowns = [gid(f"crown{i}") for i in range(len(layout.trees))]
+        self.plan_crowns = [gid(f"plan{v}_crowns") for v in range(N_SCENERY_VARIANTS)]
         self.road = gid("road")
         self.road_materials = [mid(f"road{i}") for i in range(len(ROAD_SHADES))]
-        self.facade_materials = [mid(f"facade{i}") for i in range(len(FACADE_STYLES))]
         self.sun = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_LIGHT, "sun")
         self.collision_geom = gid("drone_collision")
-        self.drone_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "drone")
+        self.drone_body = body("drone")
         self.front_camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "front")
         self.chase_camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "chase")
-        self.house_pos0 = model.geom_pos[self.houses].copy()
-        self.roof_pos0 = model.geom_pos[self.roofs].copy()
-        self.trunk_pos0 = model.geom_pos[self.trunks].copy()
-        self.crown_pos0 = model.geom_pos[self.crowns].copy()
-        self.house_rgba0 = model.geom_rgba[self.houses].copy()
-        self.crown_rgba0 = model.geom_rgba[self.crowns].copy()
         self.geom_names = {i: model.geom(i).name for i in range(model.ngeom)}
-
-    @property
-    def n_houses(self) -> int:
-        return len(self.houses)
-
-    @property
-    def n_trees(self) -> int:
-        return len(self.trunks)
+        self.n_facades = len(FACADE_STYLES)
+        self.n_plans = N_SCENERY_VARIANTS
 
 
 def apply_layout(model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandles, layout: CourseLayout) -> None:
-    """Move cars, swap materials and set the light for one episode (no model rebuild)."""
+    """Move cars, show one street plan, tint and light the scene for one episode (no model rebuild)."""
     for slot, car in enumerate(layout.cars):
         for model_index in range(len(CAR_MODELS)):
             mocap = handles.car_mocap[slot, model_index]
-            if model_index == car.model:
+            in_use = model_index == car.model
+            model.geom_group[handles.car_visual_geoms[slot][model_index]] = 0 if in_use else HIDDEN_GROUP
+            model.geom_conaffinity[handles.car_solid_geoms[slot][model_index]] = 1 if in_use else 0
+            if in_use:
                 half = math.radians(car.yaw_deg) / 2
                 data.mocap_pos[mocap] = (car.x_m, car.y_m, 0.0)
                 data.mocap_quat[mocap] = (math.cos(half), 0.0, 0.0, math.sin(half))
-                for geom in handles.car_paint_geoms[slot][model_index]:
-                    model.geom_rgba[geom, :3] = car.paint
-                model.geom_group[handles.car_geoms[slot][model_index]] = 0
-                model.geom_conaffinity[handles.car_solid_geoms[slot][model_index]] = 1
+                model.geom_rgba[handles.car_paint_geoms[slot][model_index]] = (*car.paint, 1.0)
             else:
-                model.geom_group[handles.car_geoms[slot][model_index]] = HIDDEN_GROUP
-                model.geom_conaffinity[handles.car_solid_geoms[slot][model_index]] = 0
                 data.mocap_pos[mocap] = (PARKED_X_M - 12 * (slot * len(CAR_MODELS) + model_index), 0.0, 0.0)
                 data.mocap_quat[mocap] = (1.0, 0.0, 0.0, 0.0)
-    for i, geom in enumerate(handles.houses):
-        model.geom_matid[geom] = handles.facade_materials[layout.house_material[i]]
-        model.geom_rgba[geom, :3] = layout.house_tint[i]
-        shift = np.array([layout.house_shift_m[i], 0.0, 0.0])
-        model.geom_pos[geom] = handles.house_pos0[i] + shift
-        model.geom_pos[handles.roofs[i]] = handles.roof_pos0[i] + shift
-    for i, (trunk, crown) in enumerate(zip(handles.trunks, handles.crowns)):
-        shift = np.array([layout.tree_shift_m[i][0], layout.tree_shift_m[i][1] * 0.5, 0.0])
-        model.geom_pos[trunk] = handles.trunk_pos0[i] + shift
-        model.geom_pos[crown] = handles.crown_pos0[i] + shift
-        model.geom_rgba[crown, :3] = np.clip(handles.crown_rgba0[i, :3] * np.array(layout.tree_tint[i]), 0, 1)
+    for plan in range(handles.n_plans):
+        model.geom_group[handles.plan_geoms[plan]] = 0 if plan == layout.street_plan else HIDDEN_GROUP
+    for facade, geom in enumerate(handles.plan_facades[layout.street_plan]):
+        model.geom_rgba[geom, :3] = layout.facade_tint[facade]
+    model.geom_rgba[handles.plan_crowns[layout.street_plan], :3] = layout.foliage_tint
     model.geom_matid[handles.road] = handles.road_materials[layout.road_material]
     az, el = math.radians(layout.sun_azimuth_deg), math.radians(layout.sun_elevation_deg)
     model.light_dir[handles.sun] = (-math.cos(el) * math.cos(az), -math.cos(el) * math.sin(az), -math.sin(el))

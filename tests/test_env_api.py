@@ -157,3 +157,25 @@ def test_sim_package_does_not_import_torch():
     code = "import monoavoid.sim, monoavoid.system.pilots, sys; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_depth_estimate_wrapper_adds_the_estimate_and_checks_its_shape():
+    from monoavoid.sim.wrappers import DepthEstimate
+
+    calls = []
+
+    def halve_true_depth(images):  # a stand-in estimator: any (B, H, W, 3) -> (B, 9, 16) callable plugs in
+        calls.append(images.shape)
+        return np.full((images.shape[0], 9, 16), 12.5, np.float32)
+
+    env = DepthEstimate(StreetCourseEnv(), halve_true_depth)
+    try:
+        obs, _ = env.reset(seed=0)
+        assert calls == [(1, 144, 256, 3)]
+        assert obs["depth_estimate"].shape == (9, 16) and np.all(obs["depth_estimate"] == 12.5)
+        assert env.observation_space.contains(obs)
+        env.estimator = lambda images: np.zeros((1, 3, 3), np.float32)
+        with pytest.raises(ValueError, match=r"returned shape \(1, 3, 3\), expected \(1, 9, 16\)"):
+            env.step(velocity_action(3.0))
+    finally:
+        env.close()

@@ -31,6 +31,53 @@ def _benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+def _collect_depth(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from monoavoid.perception.collection import CollectConfig, collect_depth
+
+    config = CollectConfig(frames=args.frames, seed=args.seed, out_dir=args.out)
+    with tqdm(total=config.frames, unit="frame", desc="collect-depth") as bar:
+        def progress(done: int, total: int) -> None:
+            bar.n = done
+            bar.refresh()
+
+        manifest = collect_depth(config, progress)
+    print(f"{manifest['frames']} frames from {manifest['next_course']} courses in {args.out}")
+    return 0
+
+
+def _train_depth(args: argparse.Namespace) -> int:
+    from monoavoid.perception.training import TrainDepthConfig, train_depth
+
+    config = TrainDepthConfig(data_dir=args.data, out_dir=args.out, epochs=args.epochs, batch_size=args.batch_size,
+                              learning_rate=args.lr, patience=args.patience, frames_in=args.frames_in,
+                              seed=args.seed, threads=args.threads, bf16=not args.fp32)
+    summary = train_depth(config, progress=print)
+    print(json.dumps({k: summary[k] for k in ("best_epoch", "best_val_metrics", "wall_clock_s")}, indent=2))
+    print(f"best weights: {args.out}/best.safetensors")
+    return 0
+
+
+def _eval_depth(args: argparse.Namespace) -> int:
+    from monoavoid.perception.evaluation import EvalDepthConfig, evaluate_depth
+
+    result = evaluate_depth(EvalDepthConfig(frames=args.frames, seed=args.seed, weights=args.weights,
+                                            precision=args.precision), args.json)
+    keys = ("mae", "mse", "rmsle", "huber", "mae_m", "abs_rel", "delta_1.25", "mae_m_near", "abs_rel_near", "delta_1.25_near")
+    print("| " + " | ".join(keys) + " |\n|" + "---|" * len(keys))
+    print("| " + " | ".join(f"{result[k]:.4g}" + (f" +- {result[k + '_se']:.2g}" if k + "_se" in result else "")
+                            for k in keys if k in result) + " |")
+    return 0
+
+
+def _depth_figure(args: argparse.Namespace) -> int:
+    from monoavoid.perception.evaluation import depth_figure
+
+    print(depth_figure(args.out, seed=args.seed, frames=args.frames, weights=args.weights))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="monoavoid", description=monoavoid.__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
@@ -50,6 +97,40 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--resets", type=int, default=300, help="resets to time and to measure memory over")
     bench.add_argument("--all-cores", action="store_true", help="do not pin to one core")
     bench.set_defaults(func=_benchmark)
+
+    collect = sub.add_parser("collect-depth", help="collect (image, 9x16 true depth) pairs; resumes")
+    collect.add_argument("--frames", type=int, default=14048, help="frames to store (paper: 14,048)")
+    collect.add_argument("--seed", type=int, default=0, help="first course seed")
+    collect.add_argument("--out", default="data/depth", help="output folder (shards + manifest.json)")
+    collect.set_defaults(func=_collect_depth)
+
+    train = sub.add_parser("train-depth", help="train the depth CNN (resumes from --out/checkpoint.safetensors)")
+    train.add_argument("--data", default="data/depth", help="folder written by collect-depth")
+    train.add_argument("--out", default="runs/depth", help="run folder: checkpoints, best.safetensors, tensorboard/")
+    train.add_argument("--epochs", type=int, default=30)
+    train.add_argument("--batch-size", type=int, default=32)
+    train.add_argument("--lr", type=float, default=1e-3)
+    train.add_argument("--patience", type=int, default=5, help="early stopping on validation Huber loss")
+    train.add_argument("--frames-in", type=int, default=1, help="consecutive frames stacked (paper's b)")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--threads", type=int, default=2)
+    train.add_argument("--fp32", action="store_true", help="no bf16 autocast")
+    train.set_defaults(func=_train_depth)
+
+    evaluate = sub.add_parser("eval-depth", help="depth metrics on fresh courses (paper's Table 2 and metres)")
+    evaluate.add_argument("--frames", type=int, default=1405)
+    evaluate.add_argument("--seed", type=int, default=1_000_000, help="first course seed (never used in training)")
+    evaluate.add_argument("--weights", help="weights file (default: shipped)")
+    evaluate.add_argument("--precision", choices=["auto", "bf16", "fp32"], default="auto")
+    evaluate.add_argument("--json", help="write the metrics here")
+    evaluate.set_defaults(func=_eval_depth)
+
+    figure = sub.add_parser("depth-figure", help="the paper's Figure 2 on fresh frames")
+    figure.add_argument("--out", default="out/depth_figure.png")
+    figure.add_argument("--seed", type=int, default=2_000_000)
+    figure.add_argument("--frames", type=int, default=4)
+    figure.add_argument("--weights", help="weights file (default: shipped)")
+    figure.set_defaults(func=_depth_figure)
     return parser
 
 
@@ -58,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args))
-    except (ValueError, FileNotFoundError, RuntimeError) as error:
+    except (ValueError, FileNotFoundError, RuntimeError) as error:  # WeightsError is a RuntimeError
         print(f"monoavoid {args.command}: error: {error}", file=sys.stderr)
         return 2
 

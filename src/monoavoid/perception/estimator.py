@@ -1,0 +1,76 @@
+"""Load the depth CNN and estimate 9x16 depth maps (metres) from batches of camera images.
+
+CPU inference uses channels_last and bf16 autocast where the CPU supports bf16 (AMX/AVX-512-BF16),
+else fp32; `precision="fp32"` forces fp32. A test checks both agree to within 0.05 normalised units.
+"""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from monoavoid.perception.network import DepthNet, denormalise_depth, normalise_images
+from monoavoid.weights_io import WeightsError, load_tensors
+
+TRAIN_COMMAND = ("monoavoid collect-depth --out data/depth && monoavoid train-depth --data data/depth --out runs/depth`, "
+                 "then pass --weights runs/depth/best.safetensors or copy it to `src/monoavoid/weights/depth.safetensors")
+
+
+def shipped_depth_weights() -> Path:
+    return Path(str(resources.files("monoavoid") / "weights" / "depth.safetensors"))
+
+
+def bf16_supported() -> bool:
+    """Whether this CPU runs bf16 matmuls natively (else autocast would be slower than fp32)."""
+    try:
+        return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+class DepthEstimator:
+    """Callable: images (B, H, W, 3) uint8 -> depth (B, 9, 16) float32 metres. Plugs into `DepthEstimate`."""
+
+    def __init__(self, weights: str | Path | None = None, precision: str = "auto", threads: int | None = None) -> None:
+        path = Path(weights) if weights is not None else shipped_depth_weights()
+        tensors, sidecar = load_tensors(path, TRAIN_COMMAND)
+        config = sidecar.get("config", {})
+        self.frames_in = int(config.get("frames_in", 1))
+        self.max_depth_m = float(sidecar.get("max_depth_m", 30.0))
+        self.net = DepthNet(self.frames_in)
+        try:
+            self.net.load_state_dict(tensors)
+        except RuntimeError as error:
+            raise WeightsError(f"weights file {path} does not hold a DepthNet with frames_in={self.frames_in} ({error}); "
+                               f"remake it with `{TRAIN_COMMAND}`") from error
+        self.net.eval()
+        self.net = self.net.to(memory_format=torch.channels_last)
+        if precision not in ("auto", "bf16", "fp32"):
+            raise ValueError(f"precision must be 'auto', 'bf16' or 'fp32', got {precision!r}")
+        self.use_bf16 = precision == "bf16" or (precision == "auto" and bf16_supported())
+        self.threads = threads
+        self.sidecar = sidecar
+        self.path = path
+
+    @torch.inference_mode()
+    def normalised(self, images: np.ndarray) -> torch.Tensor:
+        """Network output (B, 9, 16) in [-1, 1] (float32) for images (B, H, W, 3b) uint8."""
+        if self.threads is not None:
+            torch.set_num_threads(self.threads)
+        batch = torch.from_numpy(np.ascontiguousarray(images))
+        if batch.ndim != 4 or batch.shape[-1] != 3 * self.frames_in or batch.dtype != torch.uint8:
+            raise ValueError(f"images must be (B, H, W, {3 * self.frames_in}) uint8, got {tuple(batch.shape)} {batch.dtype}")
+        x = normalise_images(batch).contiguous(memory_format=torch.channels_last)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.use_bf16):
+            out = self.net(x)
+        return out.float()[:, 0]
+
+    def __call__(self, images: np.ndarray) -> np.ndarray:
+        return denormalise_depth(self.normalised(images), self.max_depth_m).numpy().astype(np.float32)
+
+    def describe(self) -> str:
+        return json.dumps({"weights": str(self.path), "bf16": self.use_bf16, "frames_in": self.frames_in})

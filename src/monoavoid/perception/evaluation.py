@@ -1,0 +1,123 @@
+"""`monoavoid eval-depth` and `monoavoid depth-figure`: the depth CNN on courses from a fresh seed."""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from monoavoid.perception.collection import CollectConfig, fly_course
+from monoavoid.perception.estimator import DepthEstimator
+from monoavoid.perception.metrics import depth_metrics
+from monoavoid.sim.env import StreetCourseEnv
+from monoavoid.weights_io import atomic_write_text
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class EvalDepthConfig:
+    frames: int = 1405
+    """Frames to evaluate (default: the size of the paper's 10 % validation split)."""
+    seed: int = 1_000_000
+    """First course seed; pick one never used for training (training data uses seeds 0..~200)."""
+    weights: str | None = None
+    """Weights file (default: the shipped src/monoavoid/weights/depth.safetensors)."""
+    precision: str = "auto"
+
+
+def collect_eval_frames(frames: int, seed: int, frames_in: int = 1) -> dict[str, np.ndarray]:
+    """Fly fresh courses (seed, seed + 1, ...) with the collection pilot; images and true depth in memory."""
+    config = CollectConfig(frames=frames, seed=seed, clip_len=max(4, frames_in), clip_every=12)
+    env = StreetCourseEnv()
+    images, depth, stacks = [], [], []
+    try:
+        course = 0
+        while sum(len(i) for i in images) < frames:
+            kept = fly_course(env, seed + course, config)
+            course += 1
+            images.append(kept["images"])
+            depth.append(kept["depth"])
+            steps = kept["steps"]
+            stack = np.tile(np.arange(len(steps))[:, None], (1, frames_in))
+            for lag in range(1, frames_in):
+                prev = stack[:, frames_in - lag] - 1
+                ok = (prev >= 0) & (steps[np.maximum(prev, 0)] == steps[stack[:, frames_in - lag]] - 1)
+                stack[:, frames_in - lag - 1] = np.where(ok, prev, stack[:, frames_in - lag])
+            stacks.append(stack + sum(len(i) for i in images[:-1]))
+    finally:
+        env.close()
+    all_images = np.concatenate(images)
+    return {"images": all_images[:frames] if frames_in == 1 else all_images, "depth": np.concatenate(depth)[:frames],
+            "stack": np.concatenate(stacks)[:frames], "courses": np.array(course)}
+
+
+def evaluate_depth(config: EvalDepthConfig, json_path: str | Path | None = None) -> dict:
+    estimator = DepthEstimator(config.weights, precision=config.precision)
+    data = collect_eval_frames(config.frames, config.seed, estimator.frames_in)
+    estimates = []
+    for start in range(0, config.frames, 64):
+        stack = data["stack"][start : start + 64]
+        batch = data["images"][stack]  # [B, b, H, W, 3]
+        batch = np.concatenate(list(batch.transpose(1, 0, 2, 3, 4)), axis=-1)  # oldest first on channels
+        estimates.append(estimator(batch))
+    metrics = depth_metrics(data["depth"], np.concatenate(estimates), estimator.max_depth_m)
+    result = {"metrics": metrics, **metrics, "config": asdict(config), "courses": int(data["courses"]),
+              "weights": str(estimator.path), "bf16": estimator.use_bf16}
+    if json_path is not None:
+        atomic_write_text(Path(json_path), json.dumps(result, indent=2))
+    return result
+
+
+def depth_figure(path: str | Path, seed: int = 2_000_000, frames: int = 4, weights: str | None = None) -> Path:
+    """The paper's Figure 2 for a few fresh frames: RGB, full-resolution true depth, 9x16 true, 9x16 estimated."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from monoavoid.sim.pilots import DepthDodgePilot
+
+    estimator = DepthEstimator(weights)
+    if estimator.frames_in != 1:
+        raise ValueError("depth_figure draws single-frame models only")
+    env = StreetCourseEnv()
+    rows = []
+    try:
+        for i in range(frames):
+            obs, _ = env.reset(seed=seed + i)
+            pilot = DepthDodgePilot(env.config)
+            for _ in range(40 + 25 * i):  # different distances to the cars
+                obs, _, terminated, truncated, _ = env.step(pilot.act(obs))
+                if terminated or truncated:
+                    obs, _ = env.reset(seed=seed + i)
+            rows.append((obs["image"], env.full_depth(), obs["depth"], estimator(obs["image"][None])[0]))
+    finally:
+        env.close()
+    vmax = estimator.max_depth_m
+    fig, axes = plt.subplots(frames, 4, figsize=(13, 2.1 * frames))
+    axes = np.atleast_2d(axes)
+    titles = ("RGB input", "true depth, full resolution", "true depth, 9x16 min-pooled", "estimated depth, 9x16")
+    for r, (image, full, pooled, estimate) in enumerate(rows):
+        for c, picture in enumerate((image, full, pooled, estimate)):
+            ax = axes[r, c]
+            if c == 0:
+                ax.imshow(picture)
+            else:
+                ax.imshow(picture, cmap="gray", vmin=0, vmax=vmax, interpolation="nearest")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if r == 0:
+                ax.set_title(titles[c], fontsize=9)
+    fig.suptitle(f"Depth CNN on fresh courses (seeds {seed}..{seed + frames - 1}); darker = closer, 0-{vmax:.0f} m", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(path)
+    return path

@@ -1,0 +1,94 @@
+"""Atomic save/load of tensors (safetensors) with JSON metadata; never unpickles.
+
+Weights ship as `NAME.safetensors` + `NAME.json` (config, data seeds, steps, wall-clock, metrics, git revision).
+Checkpoints hold network and optimiser tensors in one safetensors file and counters in its JSON sidecar.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import torch
+
+
+class WeightsError(RuntimeError):
+    """A weights or checkpoint file is missing, corrupt or of the wrong kind."""
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def save_tensors(path: str | Path, tensors: dict[str, torch.Tensor], sidecar: dict[str, Any] | None = None) -> Path:
+    """Write `tensors` to `path` (.safetensors) and, if given, `sidecar` to the .json beside it, atomically."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
+    if sidecar is not None:
+        atomic_write_text(path.with_suffix(".json"), json.dumps(sidecar, indent=2, sort_keys=True))
+    os.replace(tmp, path)
+    return path
+
+
+def load_tensors(path: str | Path, how_to_make: str) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """Tensors and sidecar (empty dict if none) of `path`; WeightsError naming the file and `how_to_make`."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    if not path.is_file():
+        raise WeightsError(f"weights file {path} is missing; make it with `{how_to_make}`")
+    try:
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as error:
+        raise WeightsError(f"weights file {path} is corrupt or not a safetensors file ({error}); "
+                           f"remake it with `{how_to_make}`") from error
+    sidecar_path = path.with_suffix(".json")
+    sidecar: dict[str, Any] = {}
+    if sidecar_path.is_file():
+        try:
+            sidecar = json.loads(sidecar_path.read_text())
+        except json.JSONDecodeError as error:
+            raise WeightsError(f"sidecar {sidecar_path} is not valid JSON ({error}); remake it with `{how_to_make}`") from error
+    return tensors, sidecar
+
+
+def optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """Flatten an optimiser's state into tensors (state) and JSON (param groups)."""
+    state = optimizer.state_dict()
+    tensors = {}
+    for index, entry in state["state"].items():
+        for key, value in entry.items():
+            tensors[f"optim.{index}.{key}"] = value if torch.is_tensor(value) else torch.tensor(value)
+    return tensors, {"param_groups": state["param_groups"]}
+
+
+def restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for name, value in tensors.items():
+        if not name.startswith("optim."):
+            continue
+        _, index, key = name.split(".", 2)
+        state.setdefault(int(index), {})[key] = value
+    optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+
+
+def git_revision() -> str:
+    try:
+        root = Path(__file__).resolve().parents[2]
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5)
+        return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "") if out.returncode == 0 else "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"

@@ -78,6 +78,27 @@ def _depth_figure(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from monoavoid.system.evaluation import EvaluateConfig, evaluate, markdown_table
+    from monoavoid.system.systems import SystemConfig
+
+    system = SystemConfig(system=args.system, depth=args.depth, expert=args.expert, trigger_range_m=args.trigger_range,
+                          threshold=args.threshold, depth_weights=args.depth_weights)
+    config = EvaluateConfig(system=system, episodes=args.episodes, seed=args.seed, workers=args.workers, csv_path=args.csv)
+    with tqdm(total=args.episodes, unit="episode", desc=f"evaluate {args.system}") as bar:
+        def progress(done: int, total: int) -> None:
+            bar.n = done
+            bar.refresh()
+
+        summary = evaluate(config, args.json, progress)
+    print(markdown_table(summary))
+    if args.json:
+        print(f"summary: {args.json}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="monoavoid", description=monoavoid.__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
@@ -131,6 +152,22 @@ def build_parser() -> argparse.ArgumentParser:
     figure.add_argument("--frames", type=int, default=4)
     figure.add_argument("--weights", help="weights file (default: shipped)")
     figure.set_defaults(func=_depth_figure)
+
+    evaluation = sub.add_parser("evaluate", help="fly a system on N paired courses; CSV + JSON + Markdown table")
+    evaluation.add_argument("--system", required=True,
+                            help="straight, dodge, expert-only, astar-only (rl, hybrid-expert, hybrid-astar: later issues)")
+    evaluation.add_argument("--episodes", type=int, default=100)
+    evaluation.add_argument("--seed", type=int, default=0, help="episode i flies course seed S + i")
+    evaluation.add_argument("--workers", type=int, default=2, help="parallel worker processes")
+    evaluation.add_argument("--json", help="summary JSON (the per-episode CSV goes beside it unless --csv)")
+    evaluation.add_argument("--csv", help="per-episode CSV; rerunning with the same path resumes")
+    evaluation.add_argument("--depth", choices=["true", "estimated"], default="true")
+    evaluation.add_argument("--expert", choices=["paper", "improved"], default="improved")
+    evaluation.add_argument("--trigger-range", type=float, default=8.0,
+                            help="stand-in trigger: obstacle in the corridor nearer than this (m)")
+    evaluation.add_argument("--threshold", type=float, default=0.5, help="P(collision) that starts the contingency")
+    evaluation.add_argument("--depth-weights", help="depth CNN weights for --depth estimated (default: shipped)")
+    evaluation.set_defaults(func=_evaluate)
     return parser
 
 

@@ -1,0 +1,167 @@
+"""The expert contingency policy of the paper's appendix (Algorithm 1) and a corridor-clearing variant.
+
+Algorithm 1, as written: stop; take a depth map; if the drone is right of the track's middle (y < 0) and the
+LEFT half of the middle three rows has no cell nearer than 10 m, fly right to within 0.5 m of the right
+boundary, else fly left to within 0.5 m of the left boundary; mirrored when it is left of the middle (or on it).
+Both branches fly towards the side where the obstacle is seen, all the way to the far boundary (measured on
+the idealised surrogate: 100 % completion; the "intuitive" reading - fly to the clear side - loops at a
+boundary and times out; a test pins this reading).
+
+`ImprovedExpert` (the paper's "more carefully designed expert"): the same side choice, but it keeps flying
+sideways only until its own depth map shows the forward corridor clear (plus a margin, so the car's corner is
+passed), then flies forward past the obstacle before it hands back; it turns round once at a boundary.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+
+from monoavoid.contingency.base import MAX_STOP_STEPS, STOPPED_MPS, fly_world, hold_still, speed
+from monoavoid.contingency.geometry import OBSTACLE_RANGE_M, CameraGeometry, corridor_blocked, middle_row_depth
+from monoavoid.sim.config import EnvConfig
+
+
+class Phase(enum.Enum):
+    STOPPING = "stopping"
+    SIDESTEP = "sidestep"
+    CLEARING = "clearing"  # improved expert only: sideways margin after the corridor looks clear
+    PASSING = "passing"  # improved expert only: forward past the obstacle
+    DONE = "done"
+
+
+def choose_side(depth: np.ndarray, y_m: float, range_m: float = OBSTACLE_RANGE_M) -> int:
+    """Algorithm 1's decision: +1 = fly left (+y), -1 = fly right (-y)."""
+    d = middle_row_depth(depth)
+    half = len(d) // 2
+    left_clear = not (d[:half] < range_m).any()
+    right_clear = not (d[half:] < range_m).any()
+    if y_m < 0:  # right of the middle of the track
+        return -1 if left_clear else 1
+    return 1 if right_clear else -1
+
+
+class PaperExpert:
+    """Algorithm 1 of the appendix."""
+
+    name = "paper"
+
+    def __init__(self, config: EnvConfig | None = None, depth_key: str = "depth", lateral_mps: float = 2.0,
+                 boundary_margin_m: float = 0.5) -> None:
+        self.config = config or EnvConfig()
+        self.depth_key = depth_key
+        self.lateral_mps = lateral_mps
+        self.target_abs_y = self.config.course.track_half_width_m - boundary_margin_m
+        self.phase = Phase.DONE
+        self.side = 0
+        self.steps = 0
+
+    @property
+    def finished(self) -> bool:
+        return self.phase is Phase.DONE
+
+    def start(self, obs: dict[str, np.ndarray]) -> None:
+        self.phase = Phase.STOPPING
+        self.side = 0
+        self.steps = 0
+
+    def _decide(self, obs: dict[str, np.ndarray]) -> None:
+        self.side = choose_side(obs[self.depth_key], float(obs["kinematics"][0]))
+        self.phase = Phase.SIDESTEP
+
+    def _sidestep_done(self, obs: dict[str, np.ndarray]) -> bool:
+        return self.side * float(obs["kinematics"][0]) >= self.target_abs_y
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        self.steps += 1
+        yaw = float(obs["kinematics"][9])
+        y = float(obs["kinematics"][0])
+        if self.phase is Phase.STOPPING:
+            if speed(obs) > STOPPED_MPS and self.steps < MAX_STOP_STEPS:
+                return hold_still()
+            self._decide(obs)
+        if self.phase is Phase.SIDESTEP and self._sidestep_done(obs):
+            self._after_sidestep(obs)
+        if self.phase is Phase.SIDESTEP:
+            # Slow down over the last metre so the drone stops near the target line.
+            target = self.side * self.target_abs_y
+            vy = float(np.clip(2.0 * (target - y) + 0.3 * self.side, -self.lateral_mps, self.lateral_mps))
+            return fly_world(0.0, vy, yaw, yaw_rate=-yaw)
+        return self._act_after(obs)
+
+    def _after_sidestep(self, obs: dict[str, np.ndarray]) -> None:
+        self.phase = Phase.DONE
+
+    def _act_after(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return hold_still()
+
+
+class ImprovedExpert(PaperExpert):
+    """Sidesteps until the forward corridor is clear (+ margin), passes the obstacle, then hands back."""
+
+    name = "improved"
+
+    def __init__(self, config: EnvConfig | None = None, depth_key: str = "depth", corridor_half_width_m: float = 0.65,
+                 clear_margin_m: float = 0.35, pass_distance_m: float = 6.0, **kwargs) -> None:
+        super().__init__(config, depth_key, **kwargs)
+        self.geometry = CameraGeometry.from_config(self.config)
+        self.corridor_half_width_m = corridor_half_width_m
+        self.clear_margin_m = clear_margin_m
+        self.pass_distance_m = pass_distance_m
+        self.turned = False
+
+    def start(self, obs: dict[str, np.ndarray]) -> None:
+        super().start(obs)
+        self.turned = False
+        self.clear_at_y = 0.0
+        self.passed_m = 0.0
+        self.obstacle_ahead_m = 0.0
+
+    def _sidestep_done(self, obs: dict[str, np.ndarray]) -> bool:
+        depth = obs[self.depth_key]
+        y = float(obs["kinematics"][0])
+        if not corridor_blocked(depth, self.geometry, self.corridor_half_width_m, OBSTACLE_RANGE_M):
+            return True
+        if self.side * y >= self.target_abs_y:
+            if not self.turned:  # the boundary came first: try the other side once
+                self.turned = True
+                self.side = -self.side
+            else:
+                return True
+        return False
+
+    def _after_sidestep(self, obs: dict[str, np.ndarray]) -> None:
+        self.clear_at_y = float(obs["kinematics"][0])
+        d = middle_row_depth(obs[self.depth_key])
+        near = d[d < OBSTACLE_RANGE_M]
+        self.obstacle_ahead_m = float(near.min()) if near.size else 0.0
+        self.phase = Phase.CLEARING
+
+    def _act_after(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        yaw = float(obs["kinematics"][9])
+        y = float(obs["kinematics"][0])
+        if self.phase is Phase.CLEARING:
+            target = float(np.clip(self.clear_at_y + self.side * self.clear_margin_m, -self.target_abs_y, self.target_abs_y))
+            if abs(target - y) < 0.1:
+                self.phase = Phase.PASSING
+            else:
+                return fly_world(0.0, float(np.clip(2.5 * (target - y), -1.5, 1.5)), yaw, yaw_rate=-yaw)
+        if self.phase is Phase.PASSING:
+            # Forward past the obstacle's far end: its face was obstacle_ahead_m away and a car is <= 5 m long.
+            self.passed_m += float(obs["kinematics"][1]) * self.config.control_dt_s
+            if self.passed_m >= min(self.obstacle_ahead_m + self.pass_distance_m, 16.0) or corridor_blocked(
+                obs[self.depth_key], self.geometry, self.corridor_half_width_m - 0.2, 2.0
+            ):
+                self.phase = Phase.DONE
+            else:
+                return fly_world(3.0, 0.0, yaw, yaw_rate=-yaw)
+        return hold_still()
+
+
+def make_expert(variant: str, config: EnvConfig | None = None, depth_key: str = "depth") -> PaperExpert:
+    if variant == "paper":
+        return PaperExpert(config, depth_key)
+    if variant == "improved":
+        return ImprovedExpert(config, depth_key)
+    raise ValueError(f"unknown expert {variant!r}; choose 'paper' or 'improved'")

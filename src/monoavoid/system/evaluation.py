@@ -1,0 +1,246 @@
+"""`monoavoid evaluate`: fly a system on N paired courses (episode i uses course seed S + i), in parallel worker
+processes, one CSV row per episode (appended and fsynced as episodes finish, so a rerun with the same --csv
+resumes), a JSON summary with the DESIGN.md contract fields, and a Markdown table.
+
+A worker that raises mid-episode is reported with the seed and the episode is rerun once; if it fails again
+the episode is counted as outcome "error": the summary never drops an episode.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import multiprocessing as mp
+import os
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from monoavoid.system.systems import SystemConfig, build_env, build_pilot
+from monoavoid.weights_io import atomic_write_text, git_revision
+
+log = logging.getLogger(__name__)
+FIELDS = ["seed", "outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m",
+          "collision_with", "collided_after_contingency", "wall_s", "error"]
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    system: SystemConfig
+    episodes: int = 100
+    seed: int = 0
+    workers: int = 2
+    csv_path: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+
+
+def fly_episode(env, pilot, seed: int, record: bool = False) -> dict:
+    """One episode; returns a CSV row (and the trajectory when `record`)."""
+    start = time.perf_counter()
+    unwrapped = env.unwrapped
+    obs, info = env.reset(seed=seed)
+    pilot.reset(seed)
+    xy = [(info["x_m"], info["y_m"])]
+    controllers = []
+    contingency_steps = 0
+    activated_before = False
+    while True:
+        action = pilot.act(obs)
+        hybrid_log = getattr(pilot, "log", None)
+        in_contingency = bool(hybrid_log is not None and hybrid_log.controller and hybrid_log.controller[-1] == "contingency")
+        unwrapped.set_contingency_active(in_contingency)
+        contingency_steps += in_contingency
+        activated_before |= in_contingency
+        obs, _, terminated, truncated, info = env.step(action)
+        if record:
+            xy.append((info["x_m"], info["y_m"]))
+            controllers.append("contingency" if in_contingency else "nominal")
+        if terminated or truncated:
+            break
+    row = {
+        "seed": seed,
+        "outcome": info["outcome"],
+        "steps": info["steps"],
+        "nominal_steps": info["nominal_steps"],
+        "contingency_steps": contingency_steps,
+        "activations": getattr(getattr(pilot, "log", None), "activations", 0),
+        "final_x_m": round(info["x_m"], 3),
+        "collision_with": info.get("collision_with") or "",
+        "collided_after_contingency": int(info["outcome"] == "collision" and activated_before),
+        "wall_s": round(time.perf_counter() - start, 3),
+        "error": "",
+    }
+    if record:
+        row["xy"] = np.asarray(xy)
+        row["controllers"] = controllers
+    return row
+
+
+def _worker(config: SystemConfig, tasks: mp.Queue, results: mp.Queue) -> None:
+    env = build_env(config)
+    pilot = build_pilot(config, env.unwrapped.config)
+    while True:
+        seed = tasks.get()
+        if seed is None:
+            break
+        try:
+            results.put(fly_episode(env, pilot, seed))
+        except Exception:  # noqa: BLE001 - report any failure with its seed; the parent reruns it once
+            results.put({"seed": seed, "outcome": "error", "error": traceback.format_exc(limit=3)})
+            env.close()
+            env = build_env(config)
+            pilot = build_pilot(config, env.unwrapped.config)
+    env.close()
+
+
+def _read_rows(path: Path, seeds: set[int]) -> dict[int, dict]:
+    """Rows already written for these seeds (a half-written last line from a kill is ignored)."""
+    rows: dict[int, dict] = {}
+    if not path.exists():
+        return rows
+    with open(path, newline="") as handle:
+        for row in csv.DictReader(handle):
+            if None in row or any(row.get(f) is None for f in FIELDS) or row["outcome"] in ("", "error"):
+                continue
+            try:
+                seed = int(row["seed"])
+            except ValueError:
+                continue
+            if seed in seeds:
+                rows[seed] = row
+    return rows
+
+
+def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
+    n = len(rows)
+    outcomes = [r["outcome"] for r in rows]
+
+    def rate(name: str) -> float:
+        return outcomes.count(name) / n
+
+    completed = np.array([int(r["steps"]) for r in rows if r["outcome"] == "completed"], float)
+    activations = np.array([int(r["activations"]) for r in rows])
+    activated = activations > 0
+    collided_activated = sum(int(r["collided_after_contingency"]) for r in rows)
+    return {
+        "system": config.system.system,
+        "system_config": asdict(config.system),
+        "episodes": n,
+        "seed": config.seed,
+        "completion_rate": rate("completed"),
+        "collision_rate": rate("collision"),
+        "out_of_bounds_rate": rate("out_of_bounds"),
+        "timeout_rate": rate("timeout"),
+        "error_rate": rate("error"),
+        "contingency_collision_rate": (collided_activated / activated.sum()) if activated.any() else None,
+        "contingency_activation_rate": float(activated.mean()),
+        "activations_per_episode": float(activations.mean()),
+        "episode_length_mean": float(completed.mean()) if len(completed) else None,
+        "episode_length_se": float(completed.std(ddof=1) / math.sqrt(len(completed))) if len(completed) > 1 else None,
+        "completion_rate_se": math.sqrt(rate("completed") * (1 - rate("completed")) / n),
+        "wall_clock_s": wall_s,
+        "workers": config.workers,
+        "git_revision": git_revision(),
+        "definitions": {
+            "episode_length": "total 10 Hz steps, over completed episodes",
+            "contingency_collision_rate": "collisions among episodes in which the contingency activated at least once",
+        },
+    }
+
+
+def markdown_table(summary: dict) -> str:
+    def pct(value: float | None) -> str:
+        return "-" if value is None else f"{100 * value:.1f} %"
+
+    length = summary["episode_length_mean"]
+    length_text = "-" if length is None else f"{length:.1f} +- {summary['episode_length_se'] or 0:.1f}"
+    header = "| system | episodes | completion | collision | contingency collision | OOB | timeout | activated | length |"
+    line = (f"| {summary['system']} | {summary['episodes']} | {pct(summary['completion_rate'])} | {pct(summary['collision_rate'])} | "
+            f"{pct(summary['contingency_collision_rate'])} | {pct(summary['out_of_bounds_rate'])} | {pct(summary['timeout_rate'])} | "
+            f"{pct(summary['contingency_activation_rate'])} | {length_text} |")
+    return "\n".join([header, "|" + "---|" * 9, line])
+
+
+def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
+             progress: Callable[[int, int], None] | None = None) -> dict:
+    """Fly all episodes (resuming from the CSV), write CSV + JSON, return the summary."""
+    seeds = [config.seed + i for i in range(config.episodes)]
+    csv_path = Path(config.csv_path) if config.csv_path else (Path(json_path).with_suffix(".csv") if json_path else None)
+    done = _read_rows(csv_path, set(seeds)) if csv_path else {}
+    todo = [s for s in seeds if s not in done]
+    start = time.perf_counter()
+    handle = None
+    writer = None
+    if csv_path is not None:
+        csv_path.parent.mkdir(parents=True, exist_ok=True)
+        if done:  # rewrite the rows kept (drops a half-written line), then append
+            tmp = csv_path.with_name(csv_path.name + ".tmp")
+            with open(tmp, "w", newline="") as rewrite:
+                w = csv.DictWriter(rewrite, FIELDS)
+                w.writeheader()
+                for s in seeds:
+                    if s in done:
+                        w.writerow({k: done[s].get(k, "") for k in FIELDS})
+            os.replace(tmp, csv_path)
+            handle = open(csv_path, "a", newline="")
+            writer = csv.DictWriter(handle, FIELDS)
+        else:
+            handle = open(csv_path, "w", newline="")
+            writer = csv.DictWriter(handle, FIELDS)
+            writer.writeheader()
+    finished = dict(done)
+    retried: set[int] = set()
+    if progress:
+        progress(len(finished), len(seeds))
+    try:
+        if todo:
+            context = mp.get_context("spawn")  # GL contexts do not survive fork()
+            tasks: mp.Queue = context.Queue()
+            results: mp.Queue = context.Queue()
+            for s in todo:
+                tasks.put(s)
+            workers = [context.Process(target=_worker, args=(config.system, tasks, results), daemon=True)
+                       for _ in range(min(config.workers, len(todo)))]
+            for w in workers:
+                w.start()
+            pending = len(todo)
+            while pending:
+                row = results.get()
+                seed = int(row["seed"])
+                if row["outcome"] == "error" and seed not in retried:
+                    log.warning("episode with course seed %d failed, rerunning once:\n%s", seed, row["error"])
+                    retried.add(seed)
+                    tasks.put(seed)
+                    continue
+                pending -= 1
+                row = {k: row.get(k, "") for k in FIELDS}
+                finished[seed] = row
+                if writer is not None:
+                    writer.writerow(row)
+                    handle.flush()
+                    os.fsync(handle.fileno())
+                if progress:
+                    progress(len(finished), len(seeds))
+            for _ in workers:
+                tasks.put(None)
+            for w in workers:
+                w.join(timeout=30)
+    finally:
+        if handle is not None:
+            handle.close()
+    rows = [finished[s] for s in seeds]
+    summary = _summarise(rows, config, time.perf_counter() - start)
+    if json_path is not None:
+        atomic_write_text(Path(json_path), json.dumps(summary, indent=2))
+    return summary

@@ -1,0 +1,70 @@
+"""The hybrid switch: a nominal pilot flies until the predictor's P(collision | obs, intended action) exceeds
+the threshold (or is not finite); then the contingency option flies until it finishes. Switching only."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from monoavoid.contingency.base import ContingencyPolicy
+from monoavoid.sim.pilots import Pilot
+
+
+class CollisionPredictor(Protocol):
+    def probability(self, obs: dict[str, np.ndarray], action: np.ndarray) -> float: ...
+
+
+@dataclass
+class StepLog:
+    controller: list[str] = field(default_factory=list)  # "nominal" or "contingency", per step
+    probability: list[float] = field(default_factory=list)  # NaN while the contingency flies
+    activations: int = 0
+
+
+class HybridPilot:
+    """`act(obs)` returns the action to fly; `in_contingency` says who flies it (the env's timeout needs it)."""
+
+    def __init__(self, nominal: Pilot, predictor: CollisionPredictor, contingency: ContingencyPolicy,
+                 threshold: float = 0.5, max_contingency_steps: int = 150) -> None:
+        if not 0.0 <= threshold <= 1.0:
+            raise ValueError(f"threshold must lie in [0, 1], got {threshold}")
+        self.nominal = nominal
+        self.predictor = predictor
+        self.contingency = contingency
+        self.threshold = threshold
+        self.max_contingency_steps = max_contingency_steps
+        self.log = StepLog()
+        self.in_contingency = False
+        self._contingency_steps = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        self.nominal.reset(seed)
+        self.log = StepLog()
+        self.in_contingency = False
+        self._contingency_steps = 0
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        if not self.in_contingency:
+            intended = self.nominal.act(obs)
+            p = float(self.predictor.probability(obs, intended))
+            if not (math.isfinite(p) and p <= self.threshold):
+                self.in_contingency = True
+                self._contingency_steps = 0
+                self.log.activations += 1
+                self.contingency.start(obs)
+            else:
+                self.log.controller.append("nominal")
+                self.log.probability.append(p)
+                return intended
+        else:
+            p = float("nan")
+        action = self.contingency.act(obs)
+        self._contingency_steps += 1
+        self.log.controller.append("contingency")
+        self.log.probability.append(p)
+        if self.contingency.finished or self._contingency_steps >= self.max_contingency_steps:
+            self.in_contingency = False  # the nominal pilot flies the next step
+        return action

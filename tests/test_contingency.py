@@ -1,0 +1,170 @@
+import math
+
+import numpy as np
+import pytest
+
+from monoavoid.contingency.astar import AStarPlanner, Square, obstacle_squares, occupancy, plan_path
+from monoavoid.contingency.expert import ImprovedExpert, PaperExpert, choose_side
+from monoavoid.contingency.geometry import CameraGeometry, corridor_blocked
+from monoavoid.contingency.trigger import CorridorTrigger
+from monoavoid.sim.config import EnvConfig
+
+GEOMETRY = CameraGeometry.from_config(EnvConfig())
+
+
+def depth_map(columns=(), distance=6.0, rows=(3, 4, 5)):
+    """A 9x16 map, 30 m everywhere but `distance` in the given columns of the given rows."""
+    depth = np.full((9, 16), 30.0, np.float32)
+    for r in rows:
+        depth[r, list(columns)] = distance
+    return depth
+
+
+def obs_for(depth, y=0.0, vx=0.0, yaw=0.0):
+    kin = np.zeros(16, np.float32)
+    kin[0], kin[1], kin[9] = y, vx, yaw
+    return {"depth": depth, "kinematics": kin}
+
+
+# ----------------------------------------------------------------------------------------- expert rule
+@pytest.mark.parametrize(
+    "columns, y, side",
+    [
+        ((), 0.0, 1),  # nothing seen, drone on the middle: right half clear -> fly left
+        (range(9, 13), 0.5, -1),  # obstacle right, drone left: right half not clear -> fly right (towards it)
+        (range(3, 7), 0.5, 1),  # obstacle left, drone left: right half clear -> fly left (towards it)
+        (range(3, 7), -0.5, 1),  # obstacle left, drone right: left half not clear -> fly left (towards it)
+        (range(9, 13), -0.5, -1),  # obstacle right, drone right: left half clear -> fly right
+        (range(0, 16), 2.0, -1),  # wall to wall, drone left: fly right
+        (range(0, 16), -2.0, 1),  # wall to wall, drone right: fly left
+    ],
+)
+def test_algorithm_1_as_written(columns, y, side):
+    assert choose_side(depth_map(columns), y) == side
+
+
+def test_the_intuitive_reading_is_not_what_we_implement():
+    # "Fly to the clear side" would send a drone left of the middle with an obstacle on the right to the left;
+    # Algorithm 1 as written sends it right (towards the side where the obstacle is seen).
+    assert choose_side(depth_map(range(9, 13)), 1.0) == -1
+
+
+def _run_option(option, depth, y0, steps=80):
+    """Integrate lateral velocity commands on a point (no dynamics) to see where the option sends the drone."""
+    y, vx = y0, 0.0
+    option.start(obs_for(depth, y))
+    for _ in range(steps):
+        action = option.act(obs_for(depth, y, vx))
+        y += float(action[1]) * 3.0 * 0.1
+        vx = float(action[0]) * 4.0
+        if option.finished:
+            break
+    return y, option.finished
+
+
+def test_paper_expert_flies_to_within_half_a_metre_of_the_boundary():
+    y, finished = _run_option(PaperExpert(), depth_map(range(6, 10)), 0.3)
+    assert finished and 4.45 <= abs(y) <= 4.8
+
+
+def test_improved_expert_stops_when_its_corridor_is_clear():
+    expert = ImprovedExpert()
+    y = 0.0
+    expert.start(obs_for(depth_map(range(6, 10)), y))
+    for _ in range(200):
+        # Obstacle 1.8 m wide centred at y = 0.5, 6 m ahead: columns of its lateral extent seen from y.
+        lateral_left, lateral_right = 0.5 + 0.9 - y, 0.5 - 0.9 - y
+        cols = [c for c in range(16) if GEOMETRY.tan_edges[c + 1] * 6 < lateral_left and GEOMETRY.tan_edges[c] * 6 > lateral_right]
+        action = expert.act(obs_for(depth_map(cols), y))
+        y += float(action[1]) * 3.0 * 0.1
+        if expert.phase.value == "passing":
+            break
+    assert expert.phase.value == "passing"
+    assert abs(y - 0.5) >= 0.9 + 0.6  # beside the obstacle, not at the boundary
+    assert abs(y) < 4.0
+
+
+# ------------------------------------------------------------------------------------------ corridor
+def test_corridor_check_sees_only_obstacles_in_front():
+    assert corridor_blocked(depth_map([7, 8]), GEOMETRY, 0.5, 8.0)
+    assert not corridor_blocked(depth_map([0, 1]), GEOMETRY, 0.5, 8.0)  # off to the side
+    assert not corridor_blocked(depth_map([7, 8], distance=9.0), GEOMETRY, 0.5, 8.0)  # too far
+    assert not corridor_blocked(depth_map([7, 8], rows=(0, 8)), GEOMETRY, 0.5, 8.0)  # not in the middle rows
+    trigger = CorridorTrigger(range_m=8.0)
+    assert trigger.probability(obs_for(depth_map([8])), np.zeros(3)) == 1.0
+
+
+# ------------------------------------------------------------------------------------------ A* pieces
+def test_occupancy_and_squares_from_a_centred_block():
+    depth = depth_map(range(6, 10), distance=8.0)
+    assert occupancy(depth).tolist() == [False] * 6 + [True] * 4 + [False] * 6
+    (square,) = obstacle_squares(depth, GEOMETRY, heading_rad=0.0, origin_y_m=0.0)
+    # 4 of 16 columns of a 90 deg FOV at 8 m: FOV width 16 m, so 4 m wide, centred, 8..12 m ahead.
+    assert square.corners[:, 0].min() == pytest.approx(8.0) and square.corners[:, 0].max() == pytest.approx(12.0)
+    assert square.corners[:, 1].min() == pytest.approx(-2.0) and square.corners[:, 1].max() == pytest.approx(2.0)
+
+
+def test_squares_rotate_with_the_heading():
+    depth = depth_map([7, 8], distance=5.0)
+    (square,) = obstacle_squares(depth, GEOMETRY, heading_rad=math.radians(90), origin_y_m=1.0)
+    # Looking left (+y), an obstacle 5 m ahead lies at y = 1 + 5..6.25, x around 0.
+    assert square.corners[:, 1].min() == pytest.approx(6.0) and abs(square.corners[:, 0]).max() <= 0.7
+    assert len(obstacle_squares(depth_map([0, 1, 5, 6]), GEOMETRY, 0.0, 0.0)) == 2
+
+
+def test_no_obstacle_plan_goes_straight_ahead():
+    path, depth = plan_path([], 0.0, 0.0, 5.0, inflate_m=0.0)
+    assert depth == 5.0
+    assert path[:, 1].tolist() == [0.0] * 6 and path[:, 0].tolist() == [0, 1, 2, 3, 4, 5]
+
+
+def test_path_around_a_square_is_shortest():
+    square = Square(np.array([[2.0, -1.0], [4.0, -1.0], [4.0, 1.0], [2.0, 1.0]]))
+    path, depth = plan_path([square], 0.0, 0.0, 5.0, inflate_m=0.25)
+    assert depth == 5.0
+    # Blocked cells: y in -1..1 for x in 2..4 (grown by 0.25 m). The shortest 8-connected route around
+    # (1 diagonal out, along, 1 diagonal back is not needed: goal is any x >= 5) costs 2 sqrt(2) + 3.
+    steps = np.diff(path, axis=0)
+    cost = float(np.hypot(steps[:, 0], steps[:, 1]).sum())
+    assert cost == pytest.approx(3 + 2 * math.sqrt(2))
+    assert all(not square.contains(path, 0.25).any() for _ in [0])
+    assert path[-1, 0] >= 5
+
+
+def test_sight_lines_limit_the_first_moves():
+    # A square right in front leaves only detours wider than the 45 deg wedge allows near the drone.
+    square = Square(np.array([[1.0, -3.0], [3.0, -3.0], [3.0, 3.0], [1.0, 3.0]]))
+    path, _ = plan_path([square], 0.0, 0.0, 5.0, inflate_m=0.0)
+    assert path is None  # going round needs |y| = 4 at x = 1..3, outside the wedge |y| <= x
+    square = Square(np.array([[3.0, -2.5], [5.0, -2.5], [5.0, 2.5], [3.0, 2.5]]))
+    path, _ = plan_path([square], 0.0, 0.0, 5.0, inflate_m=0.0)
+    assert path is not None and np.all(np.abs(path[:, 1]) <= path[:, 0] + 1e-9)
+
+
+def test_blocked_goal_and_wall_to_wall():
+    wall = Square(np.array([[2.0, -6.0], [3.0, -6.0], [3.0, 6.0], [2.0, 6.0]]))
+    assert plan_path([wall], 0.0, 0.0, 5.0)[0] is None
+    depth = depth_map(range(16), distance=3.0)
+    planner = AStarPlanner()
+    planner.start(obs_for(depth))
+    plan = planner.procedure_a(obs_for(depth))
+    assert plan.status == "no_path" and len(plan.squares) == 1
+
+
+def test_astar_option_tries_right_left_then_backs_up_and_hands_back():
+    planner = AStarPlanner()
+    wall = depth_map(range(16), distance=3.0)
+    yaw, vx = 0.0, 0.0
+    planner.start(obs_for(wall))
+    yaws = []
+    for _ in range(600):
+        action = planner.act(obs_for(wall, vx=vx, yaw=yaw))
+        yaw += float(action[2]) * 0.1
+        vx = float(action[0]) * 4.0 * math.cos(yaw)
+        yaws.append(yaw)
+        if planner.finished:
+            break
+    assert planner.finished
+    assert [p.status for p in planner.plans] == ["no_path"] * 6
+    assert min(yaws) == pytest.approx(-math.radians(30), abs=0.05) and max(yaws) == pytest.approx(math.radians(30), abs=0.05)
+    assert abs(yaw) < math.radians(3)  # back to the original heading

@@ -18,9 +18,38 @@ def test_demo_writes_video_plot_and_summary(tmp_path, capsys):
 
 def test_benchmark_writes_json(tmp_path):
     out = tmp_path / "bench.json"
-    assert main(["benchmark", "--json", str(out), "--steps", "5", "--resets", "12", "--all-cores"]) == 0
+    assert main(["benchmark", "--json", str(out), "--steps", "5", "--resets", "12", "--plans", "3", "--all-cores"]) == 0
     figures = json.loads(out.read_text())["env"]
     assert figures["env_steps_per_s"] > 0 and figures["reset_ms_median"] > 0
     assert figures["rss_growth_mb"] is not None
+    planner = json.loads(out.read_text())["planner"]
+    assert planner["astar_plans"] == 3 and planner["astar_plan_ms_median"] > 0
 
 
+
+
+def test_evaluate_writes_contract_fields_and_resumes(tmp_path, capsys):
+    out = tmp_path / "straight.json"
+    args = ["evaluate", "--system", "straight", "--episodes", "2", "--seed", "5", "--workers", "1", "--json", str(out)]
+    assert main(args) == 0
+    summary = json.loads(out.read_text())
+    for field in ("episodes", "completion_rate", "collision_rate", "contingency_collision_rate", "out_of_bounds_rate",
+                  "timeout_rate", "episode_length_mean", "episode_length_se", "contingency_activation_rate",
+                  "activations_per_episode"):
+        assert field in summary
+    assert summary["episodes"] == 2
+    rows = (tmp_path / "straight.csv").read_text().splitlines()
+    assert len(rows) == 3
+    # A kill mid-write leaves a half line; the rerun keeps the whole rows, drops the half one, flies the rest.
+    (tmp_path / "straight.csv").write_text("\n".join(rows[:2]) + "\n6,coll")
+    args[4] = "3"
+    assert main(args) == 0
+    rows_after = (tmp_path / "straight.csv").read_text().splitlines()
+    assert rows_after[1] == rows[1] and len(rows_after) == 4
+    assert json.loads(out.read_text())["episodes"] == 3
+    assert "| straight | 3 |" in capsys.readouterr().out
+
+
+def test_evaluate_rejects_unknown_system(capsys):
+    assert main(["evaluate", "--system", "teleport", "--episodes", "1"]) == 2
+    assert "unknown system 'teleport'" in capsys.readouterr().err

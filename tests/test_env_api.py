@@ -179,3 +179,22 @@ def test_depth_estimate_wrapper_adds_the_estimate_and_checks_its_shape():
             env.step(velocity_action(3.0))
     finally:
         env.close()
+
+
+def test_vector_depth_estimate_runs_one_batched_call_per_step():
+    from monoavoid.sim.wrappers import VectorDepthEstimate
+
+    batches = []
+
+    def estimator(images):
+        batches.append(images.shape[0])
+        return np.full((images.shape[0], 9, 16), 7.0, np.float32)
+
+    envs = VectorDepthEstimate(gym.vector.SyncVectorEnv([lambda: StreetCourseEnv(), lambda: StreetCourseEnv()]), estimator)
+    try:
+        obs, _ = envs.reset(seed=[1, 2])
+        obs, *_ = envs.step(np.stack([velocity_action(3.0), velocity_action(3.0)]))
+        assert batches == [2, 2]
+        assert obs["depth_estimate"].shape == (2, 9, 16) and obs["depth"].shape == (2, 9, 16)
+    finally:
+        envs.close()

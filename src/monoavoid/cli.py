@@ -25,7 +25,8 @@ def _benchmark(args: argparse.Namespace) -> int:
     from monoavoid.system.benchmark import BenchmarkConfig, run_benchmark
 
     results = run_benchmark(
-        BenchmarkConfig(steps=args.steps, resets=args.resets, one_core=not args.all_cores), json_path=args.json
+        BenchmarkConfig(steps=args.steps, resets=args.resets, one_core=not args.all_cores, plans=args.plans),
+        json_path=args.json
     )
     print(json.dumps(results, indent=2))
     return 0
@@ -71,6 +72,13 @@ def _eval_depth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export_depth(args: argparse.Namespace) -> int:
+    from monoavoid.perception.training import export_depth_weights
+
+    print(export_depth_weights(args.run, args.dest, args.eval_json))
+    return 0
+
+
 def _depth_figure(args: argparse.Namespace) -> int:
     from monoavoid.perception.evaluation import depth_figure
 
@@ -99,6 +107,20 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plot_episodes(args: argparse.Namespace) -> int:
+    from monoavoid.sim.config import CourseConfig
+    from monoavoid.system.evaluation import record_episodes
+    from monoavoid.system.plots import plot_controlled_episodes
+    from monoavoid.system.systems import SystemConfig
+
+    system = SystemConfig(system=args.system, depth=args.depth, expert=args.expert, trigger_range_m=args.trigger_range,
+                          depth_weights=args.depth_weights)
+    episodes = record_episodes(system, args.seeds)
+    title = f"{args.system}" + (f" ({args.expert} expert)" if args.system == "expert-only" else "") + f", {args.depth} depth"
+    print(plot_controlled_episodes(episodes, CourseConfig(), args.out, title))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="monoavoid", description=monoavoid.__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
@@ -116,6 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", help="write the figures to this JSON file")
     bench.add_argument("--steps", type=int, default=300, help="env steps to time")
     bench.add_argument("--resets", type=int, default=300, help="resets to time and to measure memory over")
+    bench.add_argument("--plans", type=int, default=200, help="A* planning calls to time")
     bench.add_argument("--all-cores", action="store_true", help="do not pin to one core")
     bench.set_defaults(func=_benchmark)
 
@@ -146,6 +169,12 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--json", help="write the metrics here")
     evaluate.set_defaults(func=_eval_depth)
 
+    export = sub.add_parser("export-depth", help="copy a run's best depth weights (+ sidecar) to the shipped place")
+    export.add_argument("--run", default="runs/depth")
+    export.add_argument("--dest", default="src/monoavoid/weights/depth.safetensors")
+    export.add_argument("--eval-json", help="eval-depth JSON to record in the sidecar")
+    export.set_defaults(func=_export_depth)
+
     figure = sub.add_parser("depth-figure", help="the paper's Figure 2 on fresh frames")
     figure.add_argument("--out", default="out/depth_figure.png")
     figure.add_argument("--seed", type=int, default=2_000_000)
@@ -168,6 +197,16 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_argument("--threshold", type=float, default=0.5, help="P(collision) that starts the contingency")
     evaluation.add_argument("--depth-weights", help="depth CNN weights for --depth estimated (default: shipped)")
     evaluation.set_defaults(func=_evaluate)
+
+    plot = sub.add_parser("plot-episodes", help="top-down plots: who flew where, A* squares and paths")
+    plot.add_argument("--system", required=True)
+    plot.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    plot.add_argument("--out", default="out/episodes.png")
+    plot.add_argument("--depth", choices=["true", "estimated"], default="true")
+    plot.add_argument("--expert", choices=["paper", "improved"], default="improved")
+    plot.add_argument("--trigger-range", type=float, default=8.0)
+    plot.add_argument("--depth-weights")
+    plot.set_defaults(func=_plot_episodes)
     return parser
 
 

@@ -101,7 +101,8 @@ class Plan:
     squares: list[Square] = field(default_factory=list)
     path: np.ndarray | None = None  # (k, 2) waypoints, x forward from the drone, y world
     depth_m: float = 0.0
-    origin: tuple[float, float] = (0.0, 0.0)  # dead-reckoned world (x, y) of the drone when planning
+    origin: tuple[float, float] = (0.0, 0.0)  # (x since the activation began, world y) of the drone when planning
+    activation: int = 0  # which activation of the option (0, 1, ...) made this plan
 
 
 def plan_path(squares: list[Square], origin_y_m: float, heading_rad: float, track_half_width_m: float,
@@ -182,7 +183,8 @@ class AStarPlanner:
         self.yaw_rate_rps = yaw_rate_rps
         self.stage = Stage.DONE
         self.plans: list[Plan] = []
-        self.all_plans: list[Plan] = []
+        self.all_plans: list[Plan] = []  # every plan since construction, for plots
+        self.activations = 0
 
     @property
     def finished(self) -> bool:
@@ -190,6 +192,7 @@ class AStarPlanner:
 
     def start(self, obs: dict[str, np.ndarray]) -> None:
         self.stage = Stage.STOPPING
+        self.activations += 1
         self.steps = 0
         self.x_m = 0.0  # dead-reckoned along the street since the activation
         self.home_yaw = 0.0
@@ -216,6 +219,7 @@ class AStarPlanner:
 
     def _plan(self, obs: dict[str, np.ndarray]) -> None:
         plan = self.procedure_a(obs)
+        plan.activation = self.activations - 1
         self.plans.append(plan)
         self.all_plans.append(plan)
         yaw = float(obs["kinematics"][9])

@@ -200,3 +200,41 @@ def train_depth(config: TrainDepthConfig, progress: Callable[[str], None] | None
     }
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     return summary
+
+
+def export_depth_weights(run_dir: str | Path, dest: str | Path, eval_json: str | Path | None = None,
+                         data_dir: str | Path | None = None) -> Path:
+    """Copy a run's best weights to `dest` with a sidecar: config, data seeds and sizes, epochs, wall-clock,
+    validation metrics, fresh-seed metrics (eval_json), git revision, machine."""
+    import platform
+
+    run_dir = Path(run_dir)
+    tensors, best_meta = load_tensors(run_dir / "best.safetensors", f"monoavoid train-depth --out {run_dir}")
+    summary = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
+    checkpoint_meta = json.loads((run_dir / "checkpoint.json").read_text())
+    manifest = {}
+    data_dir = Path(data_dir or best_meta["config"]["data_dir"])
+    if (data_dir / "manifest.json").exists():
+        manifest = json.loads((data_dir / "manifest.json").read_text())
+    sidecar = {
+        "model": "DepthNet (paper Table 1)",
+        "config": best_meta["config"],
+        "max_depth_m": best_meta.get("max_depth_m", MAX_DEPTH_M),
+        "normalisation": "image uint8 -> x / 127.5 - 1; depth metres clipped to [0, 30] -> d / 15 - 1",
+        "best_epoch": best_meta["epoch"],
+        "epochs_run": checkpoint_meta["state"]["epoch"],
+        "wall_clock_s": checkpoint_meta["state"]["wall_s"],
+        "validation_metrics": best_meta["val_metrics"],
+        "data": {"frames": manifest.get("frames"), "courses": manifest.get("next_course"),
+                 "first_course_seed": manifest.get("config", {}).get("seed"),
+                 "collect_command": f"monoavoid collect-depth --frames {manifest.get('frames')} "
+                                    f"--seed {manifest.get('config', {}).get('seed')} --out {data_dir}"},
+        "train_frames": summary.get("train_frames"),
+        "val_frames": summary.get("val_frames"),
+        "history": checkpoint_meta["state"]["history"],
+        "git_revision": git_revision(),
+        "machine": {"cpu": platform.processor() or platform.machine(), "torch": torch.__version__, "threads": best_meta["config"]["threads"]},
+    }
+    if eval_json is not None:
+        sidecar["fresh_seed_metrics"] = json.loads(Path(eval_json).read_text())["metrics"]
+    return save_tensors(dest, tensors, sidecar)

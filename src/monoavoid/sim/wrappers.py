@@ -53,3 +53,27 @@ class DepthEstimate(gym.ObservationWrapper):
         if estimate.shape != expected:
             raise ValueError(f"depth estimator returned shape {estimate.shape}, expected {expected}")
         return {**observation, "depth_estimate": np.clip(estimate[0], 0.0, self.max_depth_m)}
+
+
+class VectorDepthEstimate(gym.vector.VectorObservationWrapper):
+    """`DepthEstimate` for a vector env: one estimator call on all envs' images per step (batched inference)."""
+
+    def __init__(self, env: gym.vector.VectorEnv, estimator: DepthEstimator, max_depth_m: float = 30.0) -> None:
+        super().__init__(env)
+        single = env.single_observation_space
+        if not isinstance(single, gym.spaces.Dict) or "image" not in single.spaces or "depth" not in single.spaces:
+            raise ValueError("VectorDepthEstimate wraps street-course envs whose observation has 'image' and 'depth'")
+        self.estimator = estimator
+        self.max_depth_m = float(max_depth_m)
+        depth_space = single.spaces["depth"]
+        self.single_observation_space = gym.spaces.Dict(
+            {**single.spaces, "depth_estimate": gym.spaces.Box(0.0, self.max_depth_m, depth_space.shape, np.float32)}
+        )
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, env.num_envs)
+
+    def observations(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        estimate = np.asarray(self.estimator(observations["image"]), np.float32)
+        expected = (self.num_envs, *self.single_observation_space.spaces["depth_estimate"].shape)
+        if estimate.shape != expected:
+            raise ValueError(f"depth estimator returned shape {estimate.shape}, expected {expected}")
+        return {**observations, "depth_estimate": np.clip(estimate, 0.0, self.max_depth_m)}

@@ -29,6 +29,8 @@ class BenchmarkConfig:
     one_core: bool = True
     """Pin this process (and the renderer's threads) to one CPU core."""
     seed: int = 0
+    plans: int = 200
+    """A* planning calls timed."""
 
 
 def _rss_mb() -> float:
@@ -105,6 +107,65 @@ def run_env_benchmark(config: BenchmarkConfig) -> dict:
     }
 
 
+def run_planner_benchmark(config: BenchmarkConfig, plans: int = 200) -> dict:
+    """A* Procedure A (occupancy, squares, search) on depth maps from seeded courses, one call each."""
+    from monoavoid.contingency.astar import AStarPlanner
+    from monoavoid.sim.pilots import DepthDodgePilot
+
+    env = StreetCourseEnv()
+    planner = AStarPlanner(env.config)
+    maps = []
+    seed = config.seed
+    while len(maps) < plans:
+        obs, _ = env.reset(seed=seed)
+        pilot = DepthDodgePilot(env.config)
+        for _ in range(120):
+            obs, _, terminated, truncated, _ = env.step(pilot.act(obs))
+            if terminated or truncated:
+                break
+            if (obs["depth"][3:6] < 10).any():
+                maps.append(obs)
+        seed += 1
+    env.close()
+    times, statuses = [], []
+    planner.start(maps[0])
+    for obs in maps[:plans]:
+        start = time.perf_counter()
+        plan = planner.procedure_a(obs)
+        times.append(time.perf_counter() - start)
+        statuses.append(plan.status)
+    return {"astar_plan_ms_median": float(np.median(times) * 1e3), "astar_plan_ms_p95": float(np.percentile(times, 95) * 1e3),
+            "astar_plans": len(times), "astar_found_path_fraction": statuses.count("path") / len(statuses)}
+
+
+def run_depth_net_benchmark(batch: int = 8, repeats: int = 30) -> dict | None:
+    """Depth CNN inference per image at batch 8 on one thread, bf16 (where supported) and fp32."""
+    try:
+        import torch
+
+        from monoavoid.perception.estimator import DepthEstimator, shipped_depth_weights
+    except ImportError:
+        return None
+    if not shipped_depth_weights().exists():
+        return {"depth_net": "no shipped weights"}
+    images = np.random.default_rng(0).integers(0, 255, (batch, 144, 256, 3), dtype=np.uint8)
+    out = {}
+    for precision in ("bf16", "fp32"):
+        estimator = DepthEstimator(precision=precision, threads=1)
+        if precision == "bf16" and not estimator.use_bf16:
+            continue
+        estimator(images)
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            estimator(images)
+            times.append(time.perf_counter() - start)
+        out[f"depth_net_ms_per_image_{precision}_batch{batch}"] = float(np.median(times) * 1e3 / batch)
+    out["torch_threads"] = 1
+    out["torch"] = torch.__version__
+    return out
+
+
 def machine_info(one_core: bool) -> dict:
     return {
         "cpu": _cpu_name(),
@@ -117,7 +178,11 @@ def machine_info(one_core: bool) -> dict:
 
 
 def run_benchmark(config: BenchmarkConfig, json_path: str | Path | None = None) -> dict:
-    results = {"machine": machine_info(config.one_core), "env": run_env_benchmark(config)}
+    results = {"machine": machine_info(config.one_core), "env": run_env_benchmark(config),
+               "planner": run_planner_benchmark(config, plans=config.plans)}
+    depth_net = run_depth_net_benchmark()
+    if depth_net is not None:
+        results["depth_net"] = depth_net
     if json_path is not None:
         path = Path(json_path)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -244,3 +244,36 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
     if json_path is not None:
         atomic_write_text(Path(json_path), json.dumps(summary, indent=2))
     return summary
+
+
+def record_episodes(system: SystemConfig, seeds: list[int]) -> list[dict]:
+    """Fly `seeds` in this process and keep what `plot_controlled_episodes` draws."""
+    from monoavoid.contingency.astar import AStarPlanner
+
+    env = build_env(system)
+    pilot = build_pilot(system, env.unwrapped.config)
+    episodes = []
+    try:
+        for seed in seeds:
+            row = fly_episode(env, pilot, seed, record=True)
+            xy, controllers = row["xy"], row["controllers"]
+            episode = {**row, "cars": [car.footprint() for car in env.unwrapped.layout.cars], "plans": []}
+            contingency = getattr(pilot, "contingency", None)
+            if isinstance(contingency, AStarPlanner):
+                # World x where each activation began (the planner dead-reckons x from there).
+                starts = [xy[i, 0] for i in range(len(controllers))
+                          if controllers[i] == "contingency" and (i == 0 or controllers[i - 1] != "contingency")]
+                first = contingency.activations - len(starts)
+                for plan in contingency.all_plans:
+                    k = plan.activation - first
+                    if not 0 <= k < len(starts):
+                        continue
+                    shift = np.array([starts[k] + plan.origin[0], 0.0])
+                    squares = [sq.corners + shift for sq in plan.squares]
+                    planned = None if plan.path is None else plan.path + shift
+                    episode["plans"].append((squares, planned))
+                contingency.all_plans.clear()
+            episodes.append(episode)
+    finally:
+        env.close()
+    return episodes

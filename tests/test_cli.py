@@ -6,14 +6,16 @@ from monoavoid.cli import main
 
 
 def test_demo_writes_video_plot_and_summary(tmp_path, capsys):
-    assert main(["demo", "--pilot", "straight", "--seed", "0", "--out", str(tmp_path), "--format", "gif"]) == 0
+    args = ["demo", "--system", "expert-only", "--depth", "true", "--seed", "0", "--out", str(tmp_path), "--format", "gif"]
+    assert main(args) == 0
     printed = capsys.readouterr().out
     assert "outcome:" in printed
-    summary = json.loads((tmp_path / "demo_straight_seed0.json").read_text())
-    assert summary["outcome"] in ("collision", "completed")
-    frames = iio.imread(tmp_path / "demo_straight_seed0.gif")
-    assert frames.shape[0] == summary["steps"] + 1 and frames.shape[1:3] == (288, 1024)
-    assert (tmp_path / "demo_straight_seed0_topdown.png").stat().st_size > 10_000
+    summary = json.loads((tmp_path / "demo_expert-only_true_seed0.json").read_text())
+    assert summary["outcome"] in ("collision", "completed", "timeout")
+    assert summary["activations"] >= 1  # the contingency took over at least once
+    frames = iio.imread(tmp_path / "demo_expert-only_true_seed0.gif")
+    assert frames.shape[0] == summary["steps"] and frames.shape[1:3] == (288, 1536)
+    assert (tmp_path / "demo_expert-only_true_seed0_topdown.png").stat().st_size > 10_000
 
 
 def test_benchmark_writes_json(tmp_path):

@@ -13,8 +13,9 @@ import monoavoid  # noqa: F401 - sets MUJOCO_GL before anything imports mujoco
 def _demo(args: argparse.Namespace) -> int:
     from monoavoid.system.demo import DemoConfig, run_demo
 
-    result = run_demo(DemoConfig(pilot=args.pilot, seed=args.seed, out_dir=args.out, video_format=args.format))
-    print(f"outcome: {result.outcome} after {result.steps} steps (course seed {args.seed}, {args.pilot} pilot)")
+    result = run_demo(DemoConfig(system=args.system, depth=args.depth, expert=args.expert, seed=args.seed,
+                                 out_dir=args.out, video_format=args.format))
+    print(f"outcome: {result.outcome} after {result.steps} steps (course seed {args.seed}, {args.system}, {args.depth} depth)")
     print(f"video:   {result.video}")
     print(f"plot:    {result.plot}")
     print(f"summary: {result.summary}")
@@ -127,8 +128,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser("demo", help="fly one course; write a video, a top-down plot and a summary")
-    demo.add_argument("--pilot", choices=["dodge", "straight"], default="dodge",
-                      help="dodge: scripted pilot on true depth; straight: flies straight ahead")
+    demo.add_argument("--system", default="expert-only",
+                      help="straight, dodge (scripted), expert-only (straight + trigger + expert), astar-only")
+    demo.add_argument("--depth", choices=["true", "estimated"], default="estimated",
+                      help="depth map the system reads: the shipped CNN's estimate or the true one")
+    demo.add_argument("--expert", choices=["paper", "improved"], default="improved")
     demo.add_argument("--seed", type=int, default=0, help="course seed (default 0)")
     demo.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     demo.add_argument("--format", choices=["mp4", "gif"], default="mp4", help="video format")

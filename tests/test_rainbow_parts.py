@@ -1,0 +1,108 @@
+import numpy as np
+import pytest
+import torch
+
+from monoavoid.policy.agent import RainbowAgent, RainbowConfig
+from monoavoid.policy.distributional import n_step_returns, project_distribution
+from monoavoid.policy.features import feature_vector
+from monoavoid.policy.network import NoisyLinear, RainbowNet
+from monoavoid.policy.replay import PrioritizedReplay, SumTree
+
+
+def test_noise_differs_between_acting_passes_and_sigma_gets_gradients():
+    agent = RainbowAgent(RainbowConfig(seed=1))
+    agent.online.eval()  # noise must stay on while acting even in eval mode
+    x = torch.randn(256, 160)
+    agent.online.set_noise(True)
+    agent.online.reset_noise()
+    first = agent.q_values(x).detach()
+    agent.online.reset_noise()
+    second = agent.q_values(x).detach()
+    assert not torch.allclose(first, second)
+    acts_a = agent.act(x.numpy(), explore=True)
+    assert acts_a.shape == (256,)
+    greedy_a, greedy_b = agent.act(x.numpy(), explore=False), agent.act(x.numpy(), explore=False)
+    assert np.array_equal(greedy_a, greedy_b)  # no noise when evaluating greedily
+    agent.online(x)[:, 0, -1].sum().backward()  # (a sum of all logits would cancel the advantage stream)
+    for layer in agent.online.noisy_layers():
+        assert layer.weight_sigma.grad is not None and layer.weight_sigma.grad.abs().sum() > 0
+
+
+def test_c51_projection_matches_a_hand_worked_example():
+    support = torch.tensor([-1.0, 0.0, 1.0])
+    # Next-state mass all on atom z = 0; reward 0.5, discount 0.5: Tz = 0.5 + 0.5 z -> {0, 0.5, 1}.
+    next_probs = torch.tensor([[0.2, 0.5, 0.3]])
+    target = project_distribution(next_probs, torch.tensor([0.5]), torch.tensor([0.5]), support)
+    # z=-1 -> 0.0 (atom 1, all 0.2); z=0 -> 0.5 (half to atoms 1 and 2: 0.25 each); z=1 -> 1.0 (atom 2, 0.3).
+    assert torch.allclose(target, torch.tensor([[0.0, 0.45, 0.55]]))
+    # A terminal transition (discount 0) puts all mass at the clipped reward.
+    terminal = project_distribution(next_probs, torch.tensor([-3.0]), torch.tensor([0.0]), support)
+    assert torch.allclose(terminal, torch.tensor([[1.0, 0.0, 0.0]]))
+
+
+def test_n_step_returns_match_a_hand_computed_trajectory():
+    rewards = np.array([1.0, 2.0, 3.0, -20.0, 5.0])
+    dones = np.array([False, False, False, True, False])
+    returns, used, ended = n_step_returns(rewards, dones, gamma=0.5, n=3)
+    assert returns[0] == pytest.approx(1 + 0.5 * 2 + 0.25 * 3)
+    assert returns[1] == pytest.approx(2 + 0.5 * 3 + 0.25 * -20) and ended[1]
+    assert returns[3] == pytest.approx(-20) and used[3] == 1 and ended[3]
+    assert returns[4] == pytest.approx(5) and used[4] == 1 and not ended[4]
+
+
+def test_dueling_streams_combine_as_v_plus_a_minus_mean_a():
+    net = RainbowNet(atoms=5)
+    net.set_noise(False)
+    x = torch.randn(3, 160)
+    h = net.trunk(x)
+    value = net.value_out(net.value(h)).view(-1, 1, 5)
+    advantage = net.advantage_out(net.advantage(h)).view(-1, 4, 5)
+    assert torch.allclose(net.logits(x), value + advantage - advantage.mean(1, keepdim=True))
+    assert torch.allclose(net(x).sum(-1), torch.ones(3, 4))
+
+
+def test_target_net_evaluates_the_online_argmax():
+    agent = RainbowAgent(RainbowConfig(atoms=3, v_min=-1, v_max=1))
+    next_obs = torch.randn(4, 160)
+    with torch.no_grad():
+        online_best = agent.q_values(next_obs).argmax(1)
+        # Make the target net different from the online one.
+        for p in agent.target.parameters():
+            p.add_(torch.randn_like(p) * 0.5)
+        expected = project_distribution(agent.target(next_obs)[torch.arange(4), online_best], torch.zeros(4),
+                                        torch.ones(4) * 0.9, agent.support)
+    assert torch.allclose(agent.target_distribution(next_obs, torch.zeros(4), torch.ones(4) * 0.9), expected)
+
+
+def test_sum_tree_with_a_non_power_of_two_capacity_past_the_wrap():
+    replay = PrioritizedReplay(capacity=37, obs_dim=2, seed=0)
+    for i in range(37 + 20):  # wraps past the start
+        replay.add(np.full(2, i, np.float32), 0, float(i), 0.9, np.zeros(2, np.float32))
+    assert len(replay) == 37
+    assert replay.obs[:20, 0].tolist() == list(range(37, 57))
+    tree = SumTree(5)
+    tree.update(np.arange(5), np.array([1.0, 2.0, 3.0, 4.0, 0.0]))
+    assert tree.total == 10.0
+    assert tree.find(np.array([0.5, 1.5, 3.5, 9.99])).tolist() == [0, 1, 2, 3]
+    index, weights = replay.sample(64, beta=0.4)
+    assert index.max() < 37 and weights.max() == pytest.approx(1.0)
+
+
+def test_priorities_change_after_an_update():
+    agent = RainbowAgent(RainbowConfig(batch_size=8))
+    replay = PrioritizedReplay(capacity=50, obs_dim=160, seed=1)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        replay.add(rng.normal(size=160).astype(np.float32), int(rng.integers(4)), float(rng.normal()), 0.97,
+                   rng.normal(size=160).astype(np.float32))
+    before = replay.tree.leaf(np.arange(50)).copy()
+    agent.learn(replay)
+    after = replay.tree.leaf(np.arange(50))
+    assert (before != after).sum() >= 1
+    assert np.allclose(before[after == before], before[after == before])
+
+
+def test_feature_vector_shape_and_range():
+    features = feature_vector(np.full((9, 16), 45.0), np.zeros(16))
+    assert features.shape == (160,) and features[:144].max() == 1.0
+    assert feature_vector(np.zeros((3, 9, 16)), np.ones((3, 16))).shape == (3, 160)

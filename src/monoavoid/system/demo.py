@@ -78,6 +78,10 @@ def run_demo(config: DemoConfig) -> DemoResult:
     class FrameRecorder:
         """Wraps the pilot to grab a frame of what it sees and who flies, each step."""
 
+        @property
+        def log(self):  # the harness reads who flew from the hybrid pilot's log
+            return getattr(pilot, "log", None)
+
         def reset(self, seed=None):
             pilot.reset(seed)
 

@@ -6,15 +6,16 @@ from monoavoid.cli import main
 
 
 def test_demo_writes_video_plot_and_summary(tmp_path, capsys):
-    args = ["demo", "--system", "expert-only", "--depth", "true", "--seed", "0", "--out", str(tmp_path), "--format", "gif"]
+    args = ["demo", "--system", "expert-only", "--depth", "true", "--seed", "0", "--out", str(tmp_path), "--format", "mp4"]
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert "outcome:" in printed
     summary = json.loads((tmp_path / "demo_expert-only_true_seed0.json").read_text())
     assert summary["outcome"] in ("collision", "completed", "timeout")
     assert summary["activations"] >= 1  # the contingency took over at least once
-    frames = iio.imread(tmp_path / "demo_expert-only_true_seed0.gif")
-    assert frames.shape[0] == summary["steps"] and frames.shape[1:3] == (288, 1536)
+    assert summary["frames"] == summary["steps"]
+    first = iio.imread(tmp_path / "demo_expert-only_true_seed0.mp4", index=0)
+    assert first.shape == (288, 1536, 3) and first.std() > 20
     assert (tmp_path / "demo_expert-only_true_seed0_topdown.png").stat().st_size > 10_000
 
 

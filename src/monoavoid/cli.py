@@ -122,6 +122,16 @@ def _plot_episodes(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_policy(args: argparse.Namespace) -> int:
+    from monoavoid.policy.training import TrainPolicyConfig, train_policy
+
+    config = TrainPolicyConfig(depth=args.depth, penalty_schedule=args.penalty_schedule, out_dir=args.out, envs=args.envs,
+                               seed=args.seed, eval_every=args.eval_every, eval_episodes=args.eval_episodes)
+    summary = train_policy(config, progress=print)
+    print(json.dumps({k: summary[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps")}, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="monoavoid", description=monoavoid.__doc__)
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
@@ -201,6 +211,16 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_argument("--threshold", type=float, default=0.5, help="P(collision) that starts the contingency")
     evaluation.add_argument("--depth-weights", help="depth CNN weights for --depth estimated (default: shipped)")
     evaluation.set_defaults(func=_evaluate)
+
+    policy = sub.add_parser("train-policy", help="Rainbow DQN with the lambda curriculum (resumes from --out)")
+    policy.add_argument("--depth", choices=["true", "estimated"], default="true")
+    policy.add_argument("--penalty-schedule", default="20:200000", help="LAMBDA:STEPS,... e.g. 20:300000,30:100000,40:100000")
+    policy.add_argument("--out", default="runs/policy")
+    policy.add_argument("--envs", type=int, default=2, help="env worker processes")
+    policy.add_argument("--seed", type=int, default=0)
+    policy.add_argument("--eval-every", type=int, default=10_000)
+    policy.add_argument("--eval-episodes", type=int, default=20)
+    policy.set_defaults(func=_train_policy)
 
     plot = sub.add_parser("plot-episodes", help="top-down plots: who flew where, A* squares and paths")
     plot.add_argument("--system", required=True)

@@ -1,0 +1,257 @@
+"""`monoavoid train-policy`: Rainbow on the paper's Discrete(4) street course, with the lambda curriculum.
+
+Env workers run in spawned processes (gymnasium AsyncVectorEnv); with `--depth estimated` the depth CNN runs
+once per step on all workers' images in this process. Greedy evaluation on fixed held-out seeds every
+`eval_every` steps keeps the best checkpoint (the surrogate study saw greedy completion swing between 0.2 and
+1.0 from one evaluation to the next). Checkpoints (network, optimiser, counters, stage) are written atomically
+and resume after a kill; the replay buffer is not saved (it refills in minutes).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from monoavoid.policy.agent import RainbowAgent, RainbowConfig
+from monoavoid.policy.features import feature_vector
+from monoavoid.policy.replay import PrioritizedReplay
+from monoavoid.weights_io import atomic_write_text, git_revision, load_tensors, optimizer_tensors, restore_optimizer, save_tensors
+
+log = logging.getLogger(__name__)
+EVAL_SEED = 5_000_000  # held-out seeds for greedy evaluation during training; final evaluations use others
+
+
+def parse_schedule(text: str) -> list[tuple[float, int]]:
+    """"20:300000,30:100000" -> [(20.0, 300000), (30.0, 100000)] (penalty, env steps per stage)."""
+    stages = []
+    for part in text.split(","):
+        try:
+            penalty, steps = part.split(":")
+            stage = (float(penalty), int(steps))
+        except ValueError:
+            raise ValueError(f"malformed --penalty-schedule entry {part!r}; expected LAMBDA:STEPS, "
+                             "e.g. 20:300000,30:100000,40:100000") from None
+        if stage[0] < 0 or stage[1] < 1:
+            raise ValueError(f"--penalty-schedule entry {part!r}: lambda must be >= 0 and steps >= 1")
+        stages.append(stage)
+    return stages
+
+
+@dataclass(frozen=True)
+class TrainPolicyConfig:
+    depth: str = "true"
+    """"true" or "estimated" (the shipped depth CNN)."""
+    penalty_schedule: str = "20:200000"
+    out_dir: str = "runs/policy"
+    envs: int = 2
+    seed: int = 0
+    replay_capacity: int = 200_000
+    learning_starts: int = 2_000
+    train_every: int = 2
+    """Env steps (summed over workers) per gradient update."""
+    eval_every: int = 10_000
+    eval_episodes: int = 20
+    checkpoint_every: int = 10_000
+    rainbow: RainbowConfig = RainbowConfig()
+
+    def __post_init__(self) -> None:
+        parse_schedule(self.penalty_schedule)
+        if self.depth not in ("true", "estimated"):
+            raise ValueError(f"depth must be 'true' or 'estimated', got {self.depth!r}")
+        if self.envs < 1:
+            raise ValueError(f"envs must be >= 1, got {self.envs}")
+
+
+class _DropImage(gym.ObservationWrapper):
+    """With true depth the policy never reads the image: do not ship 110 kB per step between processes."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.observation_space = gym.spaces.Dict({k: v for k, v in env.observation_space.spaces.items() if k != "image"})
+
+    def observation(self, observation: dict) -> dict:
+        return {k: v for k, v in observation.items() if k != "image"}
+
+
+def _make_env(penalty: float, keep_image: bool) -> Callable[[], gym.Env]:
+    def thunk() -> gym.Env:
+        import monoavoid  # noqa: F401 - GL backend in the worker
+        from monoavoid.sim.env import StreetCourseEnv
+
+        env = StreetCourseEnv(action_mode="discrete", collision_penalty=penalty)
+        return env if keep_image else _DropImage(env)
+
+    return thunk
+
+
+class _DepthSource:
+    def __init__(self, depth: str) -> None:
+        self.estimator = None
+        if depth == "estimated":
+            from monoavoid.perception.estimator import DepthEstimator
+
+            self.estimator = DepthEstimator()
+
+    def features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        depth = obs["depth"] if self.estimator is None else self.estimator(obs["image"])
+        return feature_vector(depth, obs["kinematics"])
+
+
+def greedy_evaluation(agent: RainbowAgent, source: _DepthSource, penalty: float, episodes: int, seed: int) -> dict:
+    from monoavoid.sim.env import StreetCourseEnv
+
+    env = StreetCourseEnv(action_mode="discrete", collision_penalty=penalty)
+    outcomes, lengths = [], []
+    try:
+        for i in range(episodes):
+            obs, _ = env.reset(seed=seed + i)
+            while True:
+                batch = {k: v[None] for k, v in obs.items()}
+                action = int(agent.act(source.features(batch), explore=False)[0])
+                obs, _, terminated, truncated, info = env.step(action)
+                if terminated or truncated:
+                    outcomes.append(info["outcome"])
+                    lengths.append(info["steps"])
+                    break
+    finally:
+        env.close()
+    completed = [n for o, n in zip(outcomes, lengths) if o == "completed"]
+    return {"completion_rate": outcomes.count("completed") / episodes, "collision_rate": outcomes.count("collision") / episodes,
+            "out_of_bounds_rate": outcomes.count("out_of_bounds") / episodes, "timeout_rate": outcomes.count("timeout") / episodes,
+            "episode_length_mean": float(np.mean(completed)) if completed else None}
+
+
+def _outcome(infos: dict, i: int) -> str:
+    final = infos.get("final_info")
+    if isinstance(final, dict) and "outcome" in final:
+        return str(final["outcome"][i])
+    return str(infos.get("outcome", [""] * (i + 1))[i])
+
+
+def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | None = None) -> dict:
+    from torch.utils.tensorboard import SummaryWriter
+
+    torch.set_num_threads(1)
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stages = parse_schedule(config.penalty_schedule)
+    agent = RainbowAgent(config.rainbow)
+    state = {"stage": 0, "stage_steps": 0, "env_steps": 0, "updates": 0, "episodes": 0, "wall_s": 0.0,
+             "best_completion": -1.0, "first_80_steps": None, "evaluations": []}
+    checkpoint = out / "checkpoint.safetensors"
+    if checkpoint.exists():
+        tensors, meta = load_tensors(checkpoint, f"monoavoid train-policy --out {out}")
+        agent.online.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("online.")})
+        agent.target.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("target.")})
+        restore_optimizer(agent.optimizer, tensors, meta["optimizer"])
+        state = meta["state"]
+        log.info("resumed at %d env steps (stage %d)", state["env_steps"], state["stage"])
+    source = _DepthSource(config.depth)
+    replay = PrioritizedReplay(config.replay_capacity, 160, config.rainbow.priority_alpha, seed=config.seed)
+    writer = SummaryWriter(str(out / "tensorboard"))
+    gamma, n = config.rainbow.gamma, config.rainbow.n_step
+    returns = deque(maxlen=50)
+    completions = deque(maxlen=50)
+
+    def save(path: Path) -> None:
+        opt_tensors, opt_meta = optimizer_tensors(agent.optimizer)
+        tensors = {**{f"online.{k}": v for k, v in agent.online.state_dict().items()},
+                   **{f"target.{k}": v for k, v in agent.target.state_dict().items()}, **opt_tensors}
+        save_tensors(path, tensors, {"config": asdict(config), "optimizer": opt_meta, "state": state})
+
+    while state["stage"] < len(stages):
+        penalty, stage_length = stages[state["stage"]]
+        envs = gym.vector.AsyncVectorEnv([_make_env(penalty, config.depth == "estimated") for _ in range(config.envs)],
+                                         context="spawn",
+                                         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        obs, _ = envs.reset(seed=[config.seed * 100_000 + state["episodes"] + i for i in range(config.envs)])
+        features = source.features(obs)
+        windows = [deque() for _ in range(config.envs)]  # pending (features, action, reward) per env for n-step
+        episode_return = np.zeros(config.envs)
+        start = time.perf_counter()
+        try:
+            while state["stage_steps"] < stage_length:
+                actions = agent.act(features, explore=True)
+                obs, rewards, terminated, truncated, infos = envs.step(actions)
+                next_features = source.features(obs)
+                done = terminated | truncated
+                final = next_features.copy()
+                if "final_obs" in infos:
+                    for i in np.flatnonzero(done):
+                        final_obs = {k: v[None] for k, v in infos["final_obs"][i].items()}
+                        final[i] = source.features(final_obs)[0]
+                for i in range(config.envs):
+                    windows[i].append((features[i], int(actions[i]), float(rewards[i])))
+                    episode_return[i] += rewards[i]
+                    if done[i]:
+                        # Flush: returns to the episode's end; bootstrap only after a timeout (truncation).
+                        pending = list(windows[i])
+                        for j, (f0, a0, _) in enumerate(pending):
+                            tail = pending[j:]
+                            g = sum(gamma**k * r for k, (_, _, r) in enumerate(tail))
+                            replay.add(f0, a0, g, 0.0 if terminated[i] else gamma ** len(tail), final[i])
+                        windows[i].clear()
+                        state["episodes"] += 1
+                        returns.append(episode_return[i])
+                        completions.append(_outcome(infos, i) == "completed")
+                        episode_return[i] = 0.0
+                    elif len(windows[i]) == n:
+                        f0, a0, _ = windows[i][0]
+                        g = sum(gamma**k * r for k, (_, _, r) in enumerate(windows[i]))
+                        replay.add(f0, a0, g, gamma**n, next_features[i])
+                        windows[i].popleft()
+                features = next_features
+                state["env_steps"] += config.envs
+                state["stage_steps"] += config.envs
+                if len(replay) >= config.learning_starts and state["env_steps"] % config.train_every < config.envs:
+                    for _ in range(max(1, config.envs // config.train_every)):
+                        stats = agent.learn(replay, beta=min(1.0, 0.4 + 0.6 * state["env_steps"] / 500_000))
+                        state["updates"] += 1
+                    if state["updates"] % 200 == 0:
+                        writer.add_scalar("losses/loss", stats["loss"], state["env_steps"])
+                        writer.add_scalar("charts/q_mean", stats["q_mean"], state["env_steps"])
+                if state["env_steps"] % 1000 < config.envs and returns:
+                    writer.add_scalar("charts/episode_return", float(np.mean(returns)), state["env_steps"])
+                    writer.add_scalar("charts/completion_rate", float(np.mean(completions)), state["env_steps"])
+                if state["env_steps"] % config.eval_every < config.envs:
+                    evaluation = greedy_evaluation(agent, source, penalty, config.eval_episodes, EVAL_SEED)
+                    evaluation.update(env_steps=state["env_steps"], stage=state["stage"], penalty=penalty)
+                    state["evaluations"].append(evaluation)
+                    writer.add_scalar("eval/completion_rate", evaluation["completion_rate"], state["env_steps"])
+                    if evaluation["completion_rate"] >= 0.8 and state["first_80_steps"] is None:
+                        state["first_80_steps"] = state["env_steps"]
+                    if evaluation["completion_rate"] > state["best_completion"]:
+                        state["best_completion"] = evaluation["completion_rate"]
+                        save_tensors(out / f"best_stage{state['stage']}.safetensors", agent.online.state_dict(),
+                                     {"config": asdict(config), "evaluation": evaluation, "penalty": penalty})
+                    message = (f"{state['env_steps']} steps, stage {state['stage']} (lambda {penalty:g}): greedy completion "
+                               f"{evaluation['completion_rate']:.2f}, collision {evaluation['collision_rate']:.2f}, "
+                               f"{state['env_steps'] / max(state['wall_s'] + time.perf_counter() - start, 1e-9):.0f} steps/s")
+                    log.info(message)
+                    if progress:
+                        progress(message)
+                if state["env_steps"] % config.checkpoint_every < config.envs:
+                    state["wall_s"] += time.perf_counter() - start
+                    start = time.perf_counter()
+                    save(checkpoint)
+        finally:
+            envs.close()
+        state["wall_s"] += time.perf_counter() - start
+        state["stage"] += 1
+        state["stage_steps"] = 0
+        state["best_completion"] = -1.0  # each stage keeps its own best
+        save(checkpoint)
+    writer.close()
+    summary = {"config": asdict(config), **{k: state[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps")},
+               "evaluations": state["evaluations"], "git_revision": git_revision()}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    return summary

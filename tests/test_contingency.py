@@ -168,3 +168,26 @@ def test_astar_option_tries_right_left_then_backs_up_and_hands_back():
     assert [p.status for p in planner.plans] == ["no_path"] * 6
     assert min(yaws) == pytest.approx(-math.radians(30), abs=0.05) and max(yaws) == pytest.approx(math.radians(30), abs=0.05)
     assert abs(yaw) < math.radians(3)  # back to the original heading
+
+
+def test_improved_side_choice_takes_the_shorter_way_and_never_crosses_an_obstacle_beside():
+    from monoavoid.contingency.expert import nearest_free_side
+
+    # A 2 m wide obstacle 6 m ahead, centred 0.5 m left of the drone: the shorter way round is to the right.
+    cols = [c for c in range(16) if GEOMETRY.tan_edges[c + 1] * 6 < 1.5 and GEOMETRY.tan_edges[c] * 6 > -0.5]
+    assert nearest_free_side(depth_map(cols), 0.0, GEOMETRY, 0.65, 4.5) == -1
+    # Nothing in the corridor: no move.
+    assert nearest_free_side(depth_map([0]), 0.0, GEOMETRY, 0.65, 4.5) == 0
+    # The same obstacle ahead, plus a car beside on the right (1.2 m away, seen in the rightmost column):
+    # going right would cross it, so the expert goes left.
+    depth = depth_map(cols)
+    depth[3:6, 15] = 1.2
+    assert nearest_free_side(depth, 0.0, GEOMETRY, 0.65, 4.5) == 1
+
+
+def test_improved_expert_hands_back_at_once_on_a_false_alarm():
+    expert = ImprovedExpert()
+    clear = depth_map([])
+    expert.start(obs_for(clear))
+    expert.act(obs_for(clear))
+    assert expert.finished

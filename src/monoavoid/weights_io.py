@@ -34,6 +34,7 @@ def save_tensors(path: str | Path, tensors: dict[str, torch.Tensor], sidecar: di
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
+    os.chmod(tmp, 0o644)  # safetensors creates the file owner-only; shipped weights must be readable
     if sidecar is not None:
         atomic_write_text(path.with_suffix(".json"), json.dumps(sidecar, indent=2, sort_keys=True))
     os.replace(tmp, path)

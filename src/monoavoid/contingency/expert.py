@@ -97,8 +97,48 @@ class PaperExpert:
         return hold_still()
 
 
+def nearest_free_side(depth: np.ndarray, y_m: float, geometry: CameraGeometry, half_width_m: float,
+                      track_limit_m: float, range_m: float = OBSTACLE_RANGE_M, beside_m: float = 2.5) -> int:
+    """+1 (left) or -1 (right): the side with the shorter sideways move to a lateral position whose corridor
+    misses every middle-row cell nearer than `range_m`; 0 when the drone's own corridor is already free.
+
+    Each near cell blocks the lateral span it covers at its depth, grown by the corridor half width. A move may
+    not cross a span from a cell nearer than `beside_m` (an obstacle beside the drone, not ahead of it)."""
+    d = middle_row_depth(depth)
+    near = d < range_m
+    grid = np.arange(-track_limit_m, track_limit_m + 1e-9, 0.05)
+    blocked = np.zeros(grid.shape, bool)
+    wall = np.zeros(grid.shape, bool)
+    for i in np.flatnonzero(near):
+        lo = y_m + d[i] * geometry.tan_edges[i + 1] - half_width_m
+        hi = y_m + d[i] * geometry.tan_edges[i] + half_width_m
+        inside = (grid > lo) & (grid < hi)
+        blocked |= inside
+        if d[i] < beside_m:
+            wall |= inside
+    here = int(np.clip(np.searchsorted(grid, y_m), 0, len(grid) - 1))
+    if not blocked[here]:
+        return 0
+    moves = {}
+    for side, step in ((1, 1), (-1, -1)):
+        i = here
+        while 0 <= i < len(grid) and blocked[i]:
+            if wall[i] and not wall[here]:
+                break
+            i += step
+        if 0 <= i < len(grid) and not blocked[i]:
+            moves[side] = abs(grid[i] - y_m)
+    if not moves:
+        return 0
+    return min(moves, key=moves.get)
+
+
 class ImprovedExpert(PaperExpert):
-    """Sidesteps until the forward corridor is clear (+ margin), passes the obstacle, then hands back."""
+    """Sidesteps until the forward corridor is clear (+ margin), passes the obstacle, then hands back.
+
+    Unlike Algorithm 1 it picks the side with the shorter sideways move to a free corridor and never sidesteps
+    across an obstacle beside the drone (measured: with estimated depth, a false alarm beside a parked car made
+    Algorithm 1's rule fly the drone sideways into that car); when no side is free it falls back to Algorithm 1."""
 
     name = "improved"
 
@@ -117,6 +157,17 @@ class ImprovedExpert(PaperExpert):
         self.clear_at_y = 0.0
         self.passed_m = 0.0
         self.obstacle_ahead_m = 0.0
+
+    def _decide(self, obs: dict[str, np.ndarray]) -> None:
+        depth = obs[self.depth_key]
+        y = float(obs["kinematics"][0])
+        side = nearest_free_side(depth, y, self.geometry, self.corridor_half_width_m, self.target_abs_y)
+        if side == 0 and not corridor_blocked(depth, self.geometry, self.corridor_half_width_m, OBSTACLE_RANGE_M):
+            self.side = 0
+            self.phase = Phase.DONE  # a false alarm: nothing in the corridor once stopped
+            return
+        self.side = side if side != 0 else choose_side(depth, y)
+        self.phase = Phase.SIDESTEP
 
     def _sidestep_done(self, obs: dict[str, np.ndarray]) -> bool:
         depth = obs[self.depth_key]

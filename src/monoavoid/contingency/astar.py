@@ -125,23 +125,32 @@ def plan_path(squares: list[Square], origin_y_m: float, heading_rad: float, trac
     free[(nodes[:, 0] == 0) & (nodes[:, 1] == origin_y_m)] = True  # the start, at the apex
     for square in squares:
         free &= ~square.contains(nodes, inflate_m)
-    index = {(int(x), int(round(y - origin_y_m))): i for i, (x, y) in enumerate(nodes)}
-    graph = nx.Graph()
-    goal = "goal"
-    for (x, j), i in index.items():
-        if not free[i]:
+    n_x, n_j = len(xs), len(lateral)
+    free = free.reshape(n_x, n_j)
+    ids = np.arange(n_x * n_j).reshape(n_x, n_j)
+    j0 = int(np.flatnonzero(lateral == 0)[0])
+    edges = []
+    # All moves of one kind at once (vectorised: this loop runs 8 times, not once per edge).
+    for dx, dj in MOVES:
+        x_src = slice(max(0, -dx), n_x - max(0, dx))
+        j_src = slice(max(0, -dj), n_j - max(0, dj))
+        x_dst = slice(max(0, dx), n_x - max(0, -dx))
+        j_dst = slice(max(0, dj), n_j - max(0, -dj))
+        ok = free[x_src, j_src] & free[x_dst, j_dst]
+        src, dst = ids[x_src, j_src][ok], ids[x_dst, j_dst][ok]
+        if not len(src):
             continue
-        for dx, dj in MOVES:
-            k = index.get((x + dx, j + dj))
-            if k is None or not free[k]:
-                continue
-            midpoint = (nodes[i] + nodes[k]) / 2
-            if any(sq.contains(midpoint[None], inflate_m)[0] for sq in squares):
-                continue
-            graph.add_edge(i, k, weight=math.hypot(dx, dj))
-        if x >= depth:
-            graph.add_edge(i, goal, weight=0.0)
-    start = index[(0, 0)]
+        midpoints = (nodes[src] + nodes[dst]) / 2
+        clear = np.ones(len(src), bool)
+        for square in squares:
+            clear &= ~square.contains(midpoints, inflate_m)
+        weight = math.hypot(dx, dj)
+        edges += [(int(u), int(v), weight) for u, v in zip(src[clear], dst[clear])]
+    graph = nx.Graph()
+    graph.add_weighted_edges_from(edges)
+    goal = "goal"
+    graph.add_weighted_edges_from((int(i), goal, 0.0) for i in ids[-1][free[-1]])
+    start = int(ids[0, j0])
     if start not in graph or goal not in graph:
         return None, float(depth)
 

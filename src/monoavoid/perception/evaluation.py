@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from monoavoid.figures import pyplot, save_figure
 from monoavoid.perception.collection import CollectConfig, fly_course
 from monoavoid.perception.estimator import DepthEstimator
 from monoavoid.perception.metrics import depth_metrics
@@ -74,10 +75,7 @@ def evaluate_depth(config: EvalDepthConfig, json_path: str | Path | None = None)
 
 def depth_figure(path: str | Path, seed: int = 2_000_000, frames: int = 4, weights: str | None = None) -> Path:
     """The paper's Figure 2 for a few fresh frames: RGB, full-resolution true depth, 9x16 true, 9x16 estimated."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     from monoavoid.sim.pilots import DepthDodgePilot
 
@@ -114,10 +112,4 @@ def depth_figure(path: str | Path, seed: int = 2_000_000, frames: int = 4, weigh
                 ax.set_title(titles[c], fontsize=9)
     fig.suptitle(f"Depth CNN on fresh courses (seeds {seed}..{seed + frames - 1}); darker = closer, 0-{vmax:.0f} m", fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return save_figure(fig, path, dpi=100)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from monoavoid.figures import pyplot, save_figure
 from monoavoid.sim.config import CourseConfig
 from monoavoid.system.episode import EpisodeRecord
 
@@ -13,10 +14,7 @@ OUTCOME_COLOURS = {"completed": "tab:green", "collision": "tab:red", "out_of_bou
 
 def plot_top_down(records: Sequence[EpisodeRecord], course: CourseConfig, path: str | Path, title: str = "") -> Path:
     """Write a top-down plot of one or more episodes (cars of the first episode drawn) to `path`."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.patches import Polygon
 
     fig, ax = plt.subplots(figsize=(11, 3.4))
@@ -45,22 +43,13 @@ def plot_top_down(records: Sequence[EpisodeRecord], course: CourseConfig, path: 
     ax.set_title(title or "top-down trajectory")
     ax.legend(loc="upper left", fontsize=8, ncol=5, bbox_to_anchor=(0, -0.25))
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp" + path.suffix)
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def plot_controlled_episodes(episodes: Sequence[dict], course: CourseConfig, path: str | Path, title: str = "") -> Path:
     """Top-down plot, one panel per episode: nominal flight grey-blue, contingency segments orange, A* obstacle
     squares and planned paths (when the episode dict has "plans": [(squares world (k, 4, 2), path world (m, 2))])."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.patches import Polygon
 
     fig, axes = plt.subplots(len(episodes), 1, figsize=(11, 2.3 * len(episodes)), squeeze=False)
@@ -93,10 +82,4 @@ def plot_controlled_episodes(episodes: Sequence[dict], course: CourseConfig, pat
     axes[-1, 0].set_xlabel("x down the street (m)   cyan: nominal pilot, orange: contingency, red: A* squares and paths")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return save_figure(fig, path, dpi=100)

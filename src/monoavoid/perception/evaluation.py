@@ -31,29 +31,28 @@ class EvalDepthConfig:
 
 
 def collect_eval_frames(frames: int, seed: int, frames_in: int = 1) -> dict[str, np.ndarray]:
-    """Fly fresh courses (seed, seed + 1, ...) with the collection pilot; images and true depth in memory."""
+    """Fly fresh courses (seed, seed + 1, ...) with the collection pilot; images and true depth in memory.
+
+    `stack` (frames, frames_in) indexes each frame's history in `images` (see `training.history_indices`)."""
+    from monoavoid.perception.collection import DepthDataset
+    from monoavoid.perception.training import history_indices
+
     config = CollectConfig(frames=frames, seed=seed, clip_len=max(4, frames_in), clip_every=12)
     env = StreetCourseEnv()
-    images, depth, stacks = [], [], []
+    parts: dict[str, list[np.ndarray]] = {"images": [], "depth": [], "steps": [], "course_seed": []}
     try:
         course = 0
-        while sum(len(i) for i in images) < frames:
+        while sum(len(i) for i in parts["images"]) < frames:
             kept = fly_course(env, seed + course, config)
+            for key in ("images", "depth", "steps"):
+                parts[key].append(kept[key])
+            parts["course_seed"].append(np.full(len(kept["steps"]), seed + course))
             course += 1
-            images.append(kept["images"])
-            depth.append(kept["depth"])
-            steps = kept["steps"]
-            stack = np.tile(np.arange(len(steps))[:, None], (1, frames_in))
-            for lag in range(1, frames_in):
-                prev = stack[:, frames_in - lag] - 1
-                ok = (prev >= 0) & (steps[np.maximum(prev, 0)] == steps[stack[:, frames_in - lag]] - 1)
-                stack[:, frames_in - lag - 1] = np.where(ok, prev, stack[:, frames_in - lag])
-            stacks.append(stack + sum(len(i) for i in images[:-1]))
     finally:
         env.close()
-    all_images = np.concatenate(images)
-    return {"images": all_images[:frames] if frames_in == 1 else all_images, "depth": np.concatenate(depth)[:frames],
-            "stack": np.concatenate(stacks)[:frames], "courses": np.array(course)}
+    data = DepthDataset(is_val=np.zeros(0, bool), **{k: np.concatenate(v) for k, v in parts.items()})
+    return {"images": data.images, "depth": data.depth[:frames], "stack": history_indices(data, frames_in)[:frames],
+            "courses": np.array(course)}
 
 
 def evaluate_depth(config: EvalDepthConfig, json_path: str | Path | None = None) -> dict:

@@ -106,3 +106,30 @@ def test_feature_vector_shape_and_range():
     features = feature_vector(np.full((9, 16), 45.0), np.zeros(16))
     assert features.shape == (160,) and features[:144].max() == 1.0
     assert feature_vector(np.zeros((3, 9, 16)), np.ones((3, 16))).shape == (3, 160)
+
+
+def test_shipped_true_depth_policy_loads_and_flies(env):
+    from monoavoid.policy.pilot import RLPilot, shipped_policy_weights
+
+    path = shipped_policy_weights("policy_true_l20")
+    pilot = RLPilot(path)
+    obs, _ = env.reset(seed=321)
+    actions = set()
+    for _ in range(30):
+        action = pilot.act(obs)
+        assert env.action_space.contains(action)
+        actions.add(pilot.paper_action(obs))
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            break
+    assert actions <= {0, 1, 2, 3}
+    assert pilot.sidecar["penalty"] == 20.0 and pilot.sidecar["depth"] == "true"
+
+
+def test_policy_weights_that_are_not_a_rainbow_net_are_refused(tmp_path):
+    from monoavoid.perception.estimator import shipped_depth_weights
+    from monoavoid.policy.pilot import RLPilot
+    from monoavoid.weights_io import WeightsError
+
+    with pytest.raises(WeightsError, match="is not a RainbowNet"):
+        RLPilot(shipped_depth_weights())

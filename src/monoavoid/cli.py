@@ -94,7 +94,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from monoavoid.system.systems import SystemConfig
 
     system = SystemConfig(system=args.system, depth=args.depth, expert=args.expert, trigger_range_m=args.trigger_range,
-                          threshold=args.threshold, depth_weights=args.depth_weights)
+                          threshold=args.threshold, depth_weights=args.depth_weights, policy_weights=args.policy_weights)
     config = EvaluateConfig(system=system, episodes=args.episodes, seed=args.seed, workers=args.workers, csv_path=args.csv)
     with tqdm(total=args.episodes, unit="episode", desc=f"evaluate {args.system}") as bar:
         def progress(done: int, total: int) -> None:
@@ -198,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     evaluation = sub.add_parser("evaluate", help="fly a system on N paired courses; CSV + JSON + Markdown table")
     evaluation.add_argument("--system", required=True,
-                            help="straight, dodge, expert-only, astar-only (rl, hybrid-expert, hybrid-astar: later issues)")
+                            help="straight, dodge, expert-only, astar-only, rl (hybrid-expert, hybrid-astar: later issues)")
     evaluation.add_argument("--episodes", type=int, default=100)
     evaluation.add_argument("--seed", type=int, default=0, help="episode i flies course seed S + i")
     evaluation.add_argument("--workers", type=int, default=2, help="parallel worker processes")
@@ -210,6 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
                             help="stand-in trigger: obstacle in the corridor nearer than this (m)")
     evaluation.add_argument("--threshold", type=float, default=0.5, help="P(collision) that starts the contingency")
     evaluation.add_argument("--depth-weights", help="depth CNN weights for --depth estimated (default: shipped)")
+    evaluation.add_argument("--policy-weights", help="Rainbow weights for --system rl (default: shipped)")
     evaluation.set_defaults(func=_evaluate)
 
     policy = sub.add_parser("train-policy", help="Rainbow DQN with the lambda curriculum (resumes from --out)")

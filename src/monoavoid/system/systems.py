@@ -18,7 +18,6 @@ from monoavoid.system.hybrid import HybridPilot
 
 SYSTEMS = ("straight", "dodge", "expert-only", "astar-only", "rl", "hybrid-expert", "hybrid-astar")
 NOT_YET = {
-    "rl": "the Rainbow policy (issue: Rainbow DQN policy)",
     "hybrid-expert": "the Rainbow policy and the collision predictor",
     "hybrid-astar": "the Rainbow policy and the collision predictor",
 }
@@ -35,6 +34,8 @@ class SystemConfig:
     """Stand-in trigger: obstacle in the corridor nearer than this starts the contingency."""
     threshold: float = 0.5
     depth_weights: str | None = None
+    policy_weights: str | None = None
+    """Rainbow weights for `rl` (default: the shipped policy for the depth mode)."""
 
     def __post_init__(self) -> None:
         if self.system not in SYSTEMS:
@@ -45,7 +46,7 @@ class SystemConfig:
             raise ValueError(f"expert must be 'paper' or 'improved', got {self.expert!r}")
         if self.system in NOT_YET:
             raise ValueError(f"system {self.system!r} needs {NOT_YET[self.system]}, which is not built yet; "
-                             f"available now: straight, dodge, expert-only, astar-only")
+                             f"available now: straight, dodge, expert-only, astar-only, rl")
 
 
 def build_env(config: SystemConfig, env_config: EnvConfig | None = None):
@@ -63,6 +64,11 @@ def build_pilot(config: SystemConfig, env_config: EnvConfig | None = None) -> Pi
     key = "depth_estimate" if config.depth == "estimated" else "depth"
     if config.system == "straight":
         return StraightPilot()
+    if config.system == "rl":
+        from monoavoid.policy.pilot import RLPilot, shipped_policy_weights
+
+        weights = config.policy_weights or shipped_policy_weights("policy_true_l20" if config.depth == "true" else "policy")
+        return RLPilot(weights, depth_key=key)
     if config.system == "dodge":
         return DepthDodgePilot(env_config, depth_key=key)
     trigger = CorridorTrigger(env_config, depth_key=key, range_m=config.trigger_range_m)

@@ -1,0 +1,50 @@
+"""The Rainbow policy as a pilot of the velocity env: greedy over C51 expected values, noise off."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from monoavoid.policy.features import feature_vector
+from monoavoid.policy.network import RainbowNet
+from monoavoid.sim.actions import paper_action_to_velocity, velocity_action
+from monoavoid.weights_io import WeightsError, load_tensors
+
+TRAIN_COMMAND = "monoavoid train-policy --depth true --penalty-schedule 20:100000 --out runs/policy"
+
+
+def shipped_policy_weights(name: str) -> Path:
+    return Path(str(resources.files("monoavoid") / "weights" / f"{name}.safetensors"))
+
+
+class RLPilot:
+    """`act(obs)` -> the velocity env action of the paper action with the highest expected return."""
+
+    def __init__(self, weights: str | Path, depth_key: str = "depth") -> None:
+        tensors, sidecar = load_tensors(weights, TRAIN_COMMAND)
+        rainbow = sidecar.get("config", {}).get("rainbow", {})
+        self.support = torch.linspace(rainbow.get("v_min", -25.0), rainbow.get("v_max", 35.0), rainbow.get("atoms", 51))
+        self.net = RainbowNet(atoms=len(self.support))
+        try:
+            self.net.load_state_dict(tensors)
+        except RuntimeError as error:
+            raise WeightsError(f"weights file {weights} is not a RainbowNet ({error}); remake it with `{TRAIN_COMMAND}`") from error
+        self.net.eval()
+        self.net.set_noise(False)
+        self.depth_key = depth_key
+        self.sidecar = sidecar
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    @torch.no_grad()
+    def paper_action(self, obs: dict[str, np.ndarray]) -> int:
+        features = torch.from_numpy(feature_vector(obs[self.depth_key], obs["kinematics"]))[None]
+        q = (self.net(features) * self.support).sum(-1)  # [1, 4]
+        return int(q.argmax(dim=1)[0])
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return velocity_action(*paper_action_to_velocity(self.paper_action(obs)))

@@ -13,7 +13,8 @@ from monoavoid.policy.network import RainbowNet
 from monoavoid.sim.actions import paper_action_to_velocity, velocity_action
 from monoavoid.weights_io import WeightsError, load_tensors
 
-TRAIN_COMMAND = "monoavoid train-policy --depth true --penalty-schedule 20:100000 --out runs/policy"
+TRAIN_COMMAND = ("monoavoid train-policy --depth true|estimated --penalty-schedule 20:300000,30:100000,40:100000 "
+                 "--out runs/policy`, then pass `--policy-weights runs/policy/best_stage2.safetensors")
 
 
 def shipped_policy_weights(name: str) -> Path:

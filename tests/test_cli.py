@@ -6,17 +6,23 @@ from monoavoid.cli import main
 
 
 def test_demo_writes_video_plot_and_summary(tmp_path, capsys):
-    args = ["demo", "--system", "expert-only", "--depth", "true", "--seed", "0", "--out", str(tmp_path), "--format", "mp4"]
+    args = ["demo", "--seed", "0", "--out", str(tmp_path), "--format", "mp4"]  # default: the hybrid system
     assert main(args) == 0
     printed = capsys.readouterr().out
-    assert "outcome:" in printed
-    summary = json.loads((tmp_path / "demo_expert-only_true_seed0.json").read_text())
-    assert summary["outcome"] in ("collision", "completed", "timeout")
-    assert summary["activations"] >= 1  # the contingency took over at least once
-    assert summary["frames"] == summary["steps"]
-    first = iio.imread(tmp_path / "demo_expert-only_true_seed0.mp4", index=0)
+    assert "outcome:" in printed and "hybrid-expert" in printed
+    summary = json.loads((tmp_path / "demo_hybrid-expert_estimated_seed0.json").read_text())
+    assert summary["outcome"] in ("collision", "completed", "timeout", "out_of_bounds")
+    assert summary["frames"] == summary["steps"] and summary["system"] == "hybrid-expert"
+    first = iio.imread(tmp_path / "demo_hybrid-expert_estimated_seed0.mp4", index=0)
     assert first.shape == (288, 1536, 3) and first.std() > 20
-    assert (tmp_path / "demo_expert-only_true_seed0_topdown.png").stat().st_size > 10_000
+    assert (tmp_path / "demo_hybrid-expert_estimated_seed0_topdown.png").stat().st_size > 10_000
+
+
+def test_demo_of_expert_only_shows_the_contingency_taking_over(tmp_path):
+    args = ["demo", "--system", "expert-only", "--depth", "true", "--seed", "0", "--out", str(tmp_path), "--format", "gif"]
+    assert main(args) == 0
+    summary = json.loads((tmp_path / "demo_expert-only_true_seed0.json").read_text())
+    assert summary["activations"] >= 1  # straight flight meets a car: the predictor hands over at least once
 
 
 def test_benchmark_writes_json(tmp_path):
@@ -56,3 +62,17 @@ def test_evaluate_writes_contract_fields_and_resumes(tmp_path, capsys):
 def test_evaluate_rejects_unknown_system(capsys):
     assert main(["evaluate", "--system", "teleport", "--episodes", "1"]) == 2
     assert "unknown system 'teleport'" in capsys.readouterr().err
+
+
+def test_evaluate_reruns_an_episode_whose_worker_died(tmp_path, monkeypatch, capsys):
+    marker = tmp_path / "crashed"
+    monkeypatch.setenv("MONOAVOID_CRASH_ONCE", f"6:{marker}")  # the worker dies as it starts course 6
+    out = tmp_path / "straight.json"
+    args = ["evaluate", "--system", "straight", "--depth", "true", "--episodes", "3", "--seed", "5", "--workers", "1",
+            "--json", str(out)]
+    assert main(args) == 0
+    assert marker.exists()
+    summary = json.loads(out.read_text())
+    assert summary["episodes"] == 3 and summary["error_rate"] == 0.0
+    seeds = sorted(int(line.split(",")[0]) for line in (tmp_path / "straight.csv").read_text().splitlines()[1:])
+    assert seeds == [5, 6, 7]

@@ -23,3 +23,35 @@ def test_dodge_pilot_with_true_depth_completes_most_courses(env):
     outcomes = [run_episode(env, pilot, seed=100 + i).outcome for i in range(20)]
     assert outcomes.count("completed") >= 17, outcomes
     assert outcomes.count("collision") <= 2, outcomes
+
+
+def test_rl_pilot_forward_margin_prefers_forward_only_within_the_margin(env):
+    import pytest
+    import torch
+
+    from monoavoid.policy.features import feature_vector
+    from monoavoid.policy.pilot import RLPilot, shipped_policy_weights
+    from monoavoid.sim.actions import PaperAction
+
+    plain = RLPilot(shipped_policy_weights("policy_true_l20"), forward_margin=0.0)
+    obs, _ = env.reset(seed=3)
+    for _ in range(40):
+        with torch.no_grad():
+            q = (plain.net(torch.from_numpy(feature_vector(obs["depth"], obs["kinematics"]))[None]) * plain.support).sum(-1)[0]
+        gap = float(q.max() - q[PaperAction.FORWARD])
+        assert plain.paper_action(obs) == int(q.argmax())
+        # Just above the gap: FORWARD; just below it (when another action leads): that action.
+        assert RLPilot.paper_action(_with_margin(plain, gap + 1e-4), obs) == PaperAction.FORWARD
+        if gap > 1e-3:
+            assert RLPilot.paper_action(_with_margin(plain, gap - 1e-4), obs) == int(q.argmax())
+        obs, *_ = env.step(plain.act(obs))
+    with pytest.raises(ValueError, match="forward_margin"):
+        RLPilot(shipped_policy_weights("policy_true_l20"), forward_margin=-1)
+
+
+def _with_margin(pilot, margin):
+    import copy
+
+    clone = copy.copy(pilot)
+    clone.forward_margin = margin
+    return clone

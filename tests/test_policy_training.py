@@ -27,3 +27,13 @@ def test_curriculum_runs_both_stages_and_resumes(tmp_path):
     longer = TrainPolicyConfig(**{**config.__dict__, "penalty_schedule": "20:120,30:60,40:20"})
     resumed = train_policy(longer)
     assert resumed["env_steps"] == 200  # carried on from the checkpoint with the new third stage
+
+
+def test_steps_budget_stops_mid_stage_and_resumes_there(tmp_path):
+    out = tmp_path / "policy"
+    config = TrainPolicyConfig(penalty_schedule="20:60,30:40", out_dir=str(out), envs=1, learning_starts=20,
+                               eval_every=1000, eval_episodes=1, checkpoint_every=1000, max_steps=40)
+    first = train_policy(config)
+    assert first["env_steps"] == 40 and first["stage"] == 0
+    rest = train_policy(TrainPolicyConfig(**{**config.__dict__, "max_steps": None}))
+    assert rest["env_steps"] == 100 and rest["stage"] == 2

@@ -133,3 +133,25 @@ def test_policy_weights_that_are_not_a_rainbow_net_are_refused(tmp_path):
 
     with pytest.raises(WeightsError, match="is not a RainbowNet"):
         RLPilot(shipped_depth_weights())
+
+
+def test_replay_buffer_saves_and_restores_past_the_wrap(tmp_path):
+    import numpy as np
+
+    from monoavoid.policy.replay import PrioritizedReplay
+
+    replay = PrioritizedReplay(37, 4, alpha=0.5, seed=3)
+    for i in range(50):
+        replay.add(np.full(4, i, np.float32), i % 4, float(i), 0.9, np.full(4, i + 1, np.float32))
+    replay.update_priorities(np.array([1, 5]), np.array([3.0, 0.2]))
+    replay.save(tmp_path / "replay.npz")
+    restored = PrioritizedReplay(37, 4, alpha=0.5, seed=99)
+    restored.load(tmp_path / "replay.npz")
+    assert len(restored) == 37 and restored.position == replay.position
+    np.testing.assert_array_equal(restored.obs, replay.obs)
+    a, wa = replay.sample(8, 0.4)
+    b, wb = restored.sample(8, 0.4)  # same priorities and generator state: same draw
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(wa, wb)
+    with pytest.raises(ValueError, match="capacity"):
+        PrioritizedReplay(40, 4).load(tmp_path / "replay.npz")

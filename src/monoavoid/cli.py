@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import sys
+from pathlib import Path
 
 import monoavoid  # noqa: F401 - sets MUJOCO_GL before anything imports mujoco
 
@@ -27,7 +28,7 @@ def _benchmark(args: argparse.Namespace) -> int:
 
     results = run_benchmark(
         BenchmarkConfig(steps=args.steps, resets=args.resets, one_core=not args.all_cores, plans=args.plans),
-        json_path=args.json
+        json_path=args.json, training=args.training, evaluation=args.evaluation,
     )
     print(json.dumps(results, indent=2))
     return 0
@@ -93,8 +94,10 @@ def _evaluate(args: argparse.Namespace) -> int:
     from monoavoid.system.evaluation import EvaluateConfig, evaluate, markdown_table
     from monoavoid.system.systems import SystemConfig
 
-    system = SystemConfig(system=args.system, depth=args.depth, expert=args.expert, trigger_range_m=args.trigger_range,
-                          threshold=args.threshold, depth_weights=args.depth_weights, policy_weights=args.policy_weights)
+    system = SystemConfig(system=args.system, depth=args.depth, expert=args.expert, trigger=args.trigger,
+                          trigger_range_m=args.trigger_range, threshold=args.threshold, depth_weights=args.depth_weights,
+                          policy_weights=args.policy_weights, collision_weights=args.collision_weights,
+                          forward_margin=args.forward_margin)
     config = EvaluateConfig(system=system, episodes=args.episodes, seed=args.seed, workers=args.workers, csv_path=args.csv)
     with tqdm(total=args.episodes, unit="episode", desc=f"evaluate {args.system}") as bar:
         def progress(done: int, total: int) -> None:
@@ -114,8 +117,8 @@ def _plot_episodes(args: argparse.Namespace) -> int:
     from monoavoid.system.plots import plot_controlled_episodes
     from monoavoid.system.systems import SystemConfig
 
-    system = SystemConfig(system=args.system, depth=args.depth, expert=args.expert, trigger_range_m=args.trigger_range,
-                          depth_weights=args.depth_weights)
+    system = SystemConfig(system=args.system, depth=args.depth, expert=args.expert, trigger=args.trigger,
+                          trigger_range_m=args.trigger_range, depth_weights=args.depth_weights)
     episodes = record_episodes(system, args.seeds)
     title = f"{args.system}" + (f" ({args.expert} expert)" if args.system == "expert-only" else "") + f", {args.depth} depth"
     print(plot_controlled_episodes(episodes, CourseConfig(), args.out, title))
@@ -126,9 +129,106 @@ def _train_policy(args: argparse.Namespace) -> int:
     from monoavoid.policy.training import TrainPolicyConfig, train_policy
 
     config = TrainPolicyConfig(depth=args.depth, penalty_schedule=args.penalty_schedule, out_dir=args.out, envs=args.envs,
-                               seed=args.seed, eval_every=args.eval_every, eval_episodes=args.eval_episodes)
+                               seed=args.seed, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                               max_steps=args.steps)
     summary = train_policy(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps")}, indent=2))
+    return 0
+
+
+def _collect_collision(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from monoavoid.safety.collection import CollectCollisionConfig, collect_collision
+
+    config = CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed, out_dir=args.out,
+                                    depth=args.depth, workers=args.workers, policy_weights=args.policy_weights,
+                                    depth_weights=args.depth_weights)
+    with tqdm(unit="shard", desc="collect-collision") as bar:
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+
+        sizes = collect_collision(config, progress)
+    print(json.dumps(sizes))
+    return 0
+
+
+def _train_collision(args: argparse.Namespace) -> int:
+    from monoavoid.safety.training import TrainCollisionConfig, export_collision_weights, train_collision
+
+    config = TrainCollisionConfig(data=tuple(args.data), train_only=tuple(args.train_only or ()), out_dir=args.out,
+                                  batches=args.batches, lr=args.lr,
+                                  seed=args.seed, eval_every=args.eval_every)
+    summary = train_collision(config, progress=print)
+    print(json.dumps({k: summary[k] for k in ("data", "best_ap", "best_batches", "wall_s")}, indent=2))
+    if args.export:
+        print(f"exported {export_collision_weights(args.out, args.export)}")
+    return 0
+
+
+def _eval_collision(args: argparse.Namespace) -> int:
+    from monoavoid.safety.collection import CollectCollisionConfig, collect_collision, load_collision_data
+    from monoavoid.safety.evaluation import collision_figure, evaluate_collision, load_net
+    from monoavoid.safety.predictor import shipped_collision_weights
+    from monoavoid.weights_io import atomic_write_text
+
+    data_dir = args.data or f"out/collision_eval_{args.pilot}_{args.seed}"
+    if not args.data or not any(Path(data_dir).glob("shard_*.npz")):
+        collect_collision(CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed,
+                                                 out_dir=data_dir, workers=args.workers))
+    weights = args.weights or shipped_collision_weights(args.pilot)
+    figures, _ = evaluate_collision(load_net(weights), load_collision_data(data_dir), seed=args.seed,
+                                    batches=args.batches, threshold=args.threshold)
+    figures.update(weights=str(weights), data_dir=str(data_dir), seed=args.seed)
+    if args.json:
+        atomic_write_text(Path(args.json), json.dumps(figures, indent=2))
+    if args.figure:
+        print(collision_figure(figures, args.figure, f"collision predictor ({args.pilot} pilot), fresh seeds {args.seed}+"))
+    keys = ("accuracy", "precision", "recall", "f1", "cross_entropy", "tpr", "tnr", "fpr", "fnr")
+    print("paper protocol: " + ", ".join(f"{k} {figures[k]:.3f}" for k in keys))
+    natural = figures["natural"]
+    print("natural balance: " + ", ".join(f"{k} {natural[k]:.3f}" for k in ("precision", "recall", "f1", "auroc", "average_precision"))
+          + f"; false alarms per episode {figures['alarms']['false_alarms_per_episode']:.3f}")
+    return 0
+
+
+def _export_policy(args: argparse.Namespace) -> int:
+    from monoavoid.policy.training import export_policy
+
+    evaluation = json.loads(Path(args.eval_json).read_text()) if args.eval_json else None
+    print(export_policy(args.run, args.stage, args.dest, evaluation))
+    return 0
+
+
+def _learning_curve(args: argparse.Namespace) -> int:
+    from monoavoid.policy.learning_curve import plot_learning_curve
+    from monoavoid.weights_io import load_tensors
+
+    runs = {}
+    for item in args.weights:
+        label, _, path = item.rpartition("=")
+        _, sidecar = load_tensors(path, "monoavoid export-policy")
+        runs[label or Path(path).stem] = sidecar["training_evaluations"]
+    print(plot_learning_curve(runs, args.out))
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from monoavoid.system.reproduce import PARTS, ReproduceConfig, reproduce
+
+    weights = {}
+    for item in args.weights or []:
+        name, sep, path = item.partition("=")
+        if not sep:
+            raise ValueError(f"--weights entries are NAME=PATH (e.g. policy=runs/policy/best_stage2.safetensors), got {item!r}")
+        weights[name] = path
+    config = ReproduceConfig(episodes=args.episodes, other_episodes=args.other_episodes, sweep_episodes=args.sweep_episodes,
+                             sweep_thresholds=tuple(args.sweep_thresholds),
+                             seed=args.seed, workers=args.workers, out_dir=args.out, retrain=args.retrain,
+                             parts=tuple(args.parts or PARTS), collision_episodes=args.collision_episodes, weights=weights)
+    print(f"report: {reproduce(config)}")
     return 0
 
 
@@ -138,8 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser("demo", help="fly one course; write a video, a top-down plot and a summary")
-    demo.add_argument("--system", default="expert-only",
-                      help="straight, dodge (scripted), expert-only (straight + trigger + expert), astar-only")
+    demo.add_argument("--system", default="hybrid-expert",
+                      help="hybrid-expert (the paper's system), hybrid-astar, rl, expert-only, straight, astar-only, dodge")
     demo.add_argument("--depth", choices=["true", "estimated"], default="estimated",
                       help="depth map the system reads: the shipped CNN's estimate or the true one")
     demo.add_argument("--expert", choices=["paper", "improved"], default="improved")
@@ -154,6 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--resets", type=int, default=300, help="resets to time and to measure memory over")
     bench.add_argument("--plans", type=int, default=200, help="A* planning calls to time")
     bench.add_argument("--all-cores", action="store_true", help="do not pin to one core")
+    bench.add_argument("--training", action="store_true", help="also Rainbow training throughput, true and estimated depth (~3 min)")
+    bench.add_argument("--evaluation", action="store_true", help="also hybrid-expert evaluation time per 1000 episodes (~2 min)")
     bench.set_defaults(func=_benchmark)
 
     collect = sub.add_parser("collect-depth", help="collect (image, 9x16 true depth) pairs; resumes")
@@ -198,19 +300,25 @@ def build_parser() -> argparse.ArgumentParser:
 
     evaluation = sub.add_parser("evaluate", help="fly a system on N paired courses; CSV + JSON + Markdown table")
     evaluation.add_argument("--system", required=True,
-                            help="straight, dodge, expert-only, astar-only, rl (hybrid-expert, hybrid-astar: later issues)")
+                            help="rl, hybrid-expert, hybrid-astar, expert-only, straight (and astar-only, dodge)")
     evaluation.add_argument("--episodes", type=int, default=100)
     evaluation.add_argument("--seed", type=int, default=0, help="episode i flies course seed S + i")
     evaluation.add_argument("--workers", type=int, default=2, help="parallel worker processes")
     evaluation.add_argument("--json", help="summary JSON (the per-episode CSV goes beside it unless --csv)")
     evaluation.add_argument("--csv", help="per-episode CSV; rerunning with the same path resumes")
-    evaluation.add_argument("--depth", choices=["true", "estimated"], default="true")
+    evaluation.add_argument("--depth", choices=["true", "estimated"], default="estimated",
+                            help="depth every part reads: the depth CNN's estimate (the paper's system) or the true map")
     evaluation.add_argument("--expert", choices=["paper", "improved"], default="improved")
     evaluation.add_argument("--trigger-range", type=float, default=8.0,
-                            help="stand-in trigger: obstacle in the corridor nearer than this (m)")
+                            help="--trigger corridor: obstacle in the corridor nearer than this (m)")
     evaluation.add_argument("--threshold", type=float, default=0.5, help="P(collision) that starts the contingency")
     evaluation.add_argument("--depth-weights", help="depth CNN weights for --depth estimated (default: shipped)")
-    evaluation.add_argument("--policy-weights", help="Rainbow weights for --system rl (default: shipped)")
+    evaluation.add_argument("--policy-weights", help="Rainbow weights for rl and the hybrids (default: shipped)")
+    evaluation.add_argument("--forward-margin", type=float,
+                            help="RL pilot: fly FORWARD unless another action beats it by more than this (default: sidecar's, else 0)")
+    evaluation.add_argument("--collision-weights", help="collision predictor weights (default: shipped for the nominal pilot)")
+    evaluation.add_argument("--trigger", choices=["learned", "corridor"], default="learned",
+                            help="what starts the contingency: the collision predictor or the geometric corridor stand-in")
     evaluation.set_defaults(func=_evaluate)
 
     policy = sub.add_parser("train-policy", help="Rainbow DQN with the lambda curriculum (resumes from --out)")
@@ -219,9 +327,73 @@ def build_parser() -> argparse.ArgumentParser:
     policy.add_argument("--out", default="runs/policy")
     policy.add_argument("--envs", type=int, default=2, help="env worker processes")
     policy.add_argument("--seed", type=int, default=0)
+    policy.add_argument("--steps", type=int, help="stop after this many env steps in all (rerun to resume); default: the schedule")
     policy.add_argument("--eval-every", type=int, default=10_000)
     policy.add_argument("--eval-episodes", type=int, default=20)
     policy.set_defaults(func=_train_policy)
+
+    export_p = sub.add_parser("export-policy", help="copy a stage's best Rainbow policy (+ sidecar) to the shipped place")
+    export_p.add_argument("--run", default="runs/policy")
+    export_p.add_argument("--stage", type=int, default=2, help="curriculum stage (0: first lambda)")
+    export_p.add_argument("--dest", default="src/monoavoid/weights/policy.safetensors")
+    export_p.add_argument("--eval-json", help="`evaluate` summary JSON to record in the sidecar")
+    export_p.set_defaults(func=_export_policy)
+
+    curve = sub.add_parser("learning-curve", help="plot greedy completion vs env steps from policy sidecars")
+    curve.add_argument("weights", nargs="+", help="LABEL=path/to/policy.safetensors (its sidecar holds the evaluations)")
+    curve.add_argument("--out", default="out/learning_curve.png")
+    curve.set_defaults(func=_learning_curve)
+
+    rep = sub.add_parser("reproduce", help="all the paper's tables from the shipped weights (or --retrain) -> REPORT.md")
+    rep.add_argument("--episodes", type=int, default=1000, help="episodes of hybrid-expert and the final RL policy")
+    rep.add_argument("--other-episodes", type=int, default=1000,
+                     help="episodes of the other rows (hybrid-astar, expert-only, lambda 20/30 estimated, lambda 20 true)")
+    rep.add_argument("--sweep-episodes", type=int, default=100, help="episodes per threshold of the sweep")
+    rep.add_argument("--sweep-thresholds", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9])
+    rep.add_argument("--collision-episodes", type=int, default=200, help="fresh episodes per collision-predictor evaluation")
+    rep.add_argument("--seed", type=int, default=10_000)
+    rep.add_argument("--workers", type=int, default=2)
+    rep.add_argument("--out", default="out/reproduce")
+    rep.add_argument("--parts", nargs="+", choices=["depth", "policy", "collision", "systems", "sweep"])
+    rep.add_argument("--retrain", action="store_true", help="train every network from scratch first (hours on 2 cores)")
+    rep.add_argument("--weights", nargs="+", help="NAME=PATH overrides (depth, policy_l20, policy_l30, policy, "
+                     "policy_true_l20, collision_rl, collision_straight)")
+    rep.set_defaults(func=_reproduce)
+
+    collect = sub.add_parser("collect-collision", help="fly a pilot without predictor; store features, actions, collisions")
+    collect.add_argument("--pilot", choices=["rl", "straight"], default="rl")
+    collect.add_argument("--episodes", type=int, default=1000)
+    collect.add_argument("--seed", type=int, default=0, help="episode i flies course seed S + i")
+    collect.add_argument("--out", default="data/collision_rl")
+    collect.add_argument("--depth", choices=["true", "estimated"], default="estimated")
+    collect.add_argument("--workers", type=int, default=2)
+    collect.add_argument("--policy-weights", help="Rainbow weights for --pilot rl (default: shipped)")
+    collect.add_argument("--depth-weights", help="depth CNN weights (default: shipped)")
+    collect.set_defaults(func=_collect_collision)
+
+    train_c = sub.add_parser("train-collision", help="train the collision predictor (25 %% positive batches; resumes)")
+    train_c.add_argument("--data", nargs="+", default=["data/collision_rl"], help="one or more collect-collision folders")
+    train_c.add_argument("--train-only", nargs="+", help="extra folders used for training only (validation comes from --data)")
+    train_c.add_argument("--out", default="runs/collision_rl")
+    train_c.add_argument("--batches", type=int, default=20_000)
+    train_c.add_argument("--lr", type=float, default=1e-3)
+    train_c.add_argument("--seed", type=int, default=0)
+    train_c.add_argument("--eval-every", type=int, default=1_000)
+    train_c.add_argument("--export", help="also copy the best weights (+ sidecar) here, e.g. src/monoavoid/weights/collision_rl.safetensors")
+    train_c.set_defaults(func=_train_collision)
+
+    eval_c = sub.add_parser("eval-collision", help="predictor figures on fresh-seed episodes (paper protocol + natural balance)")
+    eval_c.add_argument("--pilot", choices=["rl", "straight"], default="rl")
+    eval_c.add_argument("--seed", type=int, default=3_000_000, help="fresh course seeds S..S+episodes-1, and the batch sampling seed")
+    eval_c.add_argument("--episodes", type=int, default=200)
+    eval_c.add_argument("--data", help="a collect-collision folder of fresh episodes (collected here when empty)")
+    eval_c.add_argument("--weights", help="predictor weights (default: shipped for --pilot)")
+    eval_c.add_argument("--batches", type=int, default=25_000)
+    eval_c.add_argument("--threshold", type=float, default=0.5)
+    eval_c.add_argument("--workers", type=int, default=2)
+    eval_c.add_argument("--json")
+    eval_c.add_argument("--figure", help="reliability diagram + lead-time histogram PNG")
+    eval_c.set_defaults(func=_eval_collision)
 
     plot = sub.add_parser("plot-episodes", help="top-down plots: who flew where, A* squares and paths")
     plot.add_argument("--system", required=True)
@@ -229,6 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--out", default="out/episodes.png")
     plot.add_argument("--depth", choices=["true", "estimated"], default="true")
     plot.add_argument("--expert", choices=["paper", "improved"], default="improved")
+    plot.add_argument("--trigger", choices=["learned", "corridor"], default="learned")
     plot.add_argument("--trigger-range", type=float, default=8.0)
     plot.add_argument("--depth-weights")
     plot.set_defaults(func=_plot_episodes)

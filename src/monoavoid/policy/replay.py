@@ -90,3 +90,38 @@ class PrioritizedReplay:
         priorities = np.maximum(np.asarray(priorities, float), 1e-6)
         self.max_priority = max(self.max_priority, float(priorities.max()))
         self.tree.update(index, priorities**self.alpha)
+
+    def save(self, path) -> None:
+        """Write the stored transitions, priorities and sampling state to `path` (.npz) atomically."""
+        import json
+        import os
+        from pathlib import Path
+
+        path = Path(path)
+        n = self.count
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as handle:
+            np.savez(handle, obs=self.obs[:n], next_obs=self.next_obs[:n], action=self.action[:n], reward=self.reward[:n],
+                     discount=self.discount[:n], leaves=self.tree.leaf(np.arange(n)),
+                     meta=np.array(json.dumps({"position": self.position, "count": n, "max_priority": self.max_priority,
+                                               "capacity": self.capacity, "alpha": self.alpha,
+                                               "rng": self.rng.bit_generator.state})))
+        os.replace(tmp, path)
+
+    def load(self, path) -> None:
+        """Restore what `save` wrote; raises ValueError when the file was written with another capacity or alpha."""
+        import json
+
+        with np.load(path) as data:
+            meta = json.loads(str(data["meta"]))
+            if meta["capacity"] != self.capacity or meta["alpha"] != self.alpha:
+                raise ValueError(f"{path} holds a replay buffer of capacity {meta['capacity']} and alpha {meta['alpha']}, "
+                                 f"not {self.capacity} and {self.alpha}; delete it to start with an empty buffer")
+            n = meta["count"]
+            self.obs[:n], self.next_obs[:n], self.action[:n] = data["obs"], data["next_obs"], data["action"]
+            self.reward[:n], self.discount[:n] = data["reward"], data["discount"]
+            self.tree = SumTree(self.capacity)
+            if n:
+                self.tree.update(np.arange(n), data["leaves"])
+        self.position, self.count, self.max_priority = meta["position"], n, meta["max_priority"]
+        self.rng.bit_generator.state = meta["rng"]

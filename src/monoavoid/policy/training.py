@@ -4,13 +4,14 @@ Env workers run in spawned processes (gymnasium AsyncVectorEnv); with `--depth e
 once per step on all workers' images in this process. Greedy evaluation on fixed held-out seeds every
 `eval_every` steps keeps the best checkpoint (the surrogate study saw greedy completion swing between 0.2 and
 1.0 from one evaluation to the next). Checkpoints (network, optimiser, counters, stage) are written atomically
-and resume after a kill; the replay buffer is not saved (it refills in minutes).
+and resume after a kill, with the replay buffer saved beside them (`save_replay`).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from collections import deque
 from collections.abc import Callable
@@ -61,6 +62,12 @@ class TrainPolicyConfig:
     eval_every: int = 10_000
     eval_episodes: int = 20
     checkpoint_every: int = 10_000
+    depth_weights: str | None = None
+    """Depth CNN weights for `depth="estimated"` (default: the shipped ones)."""
+    save_replay: bool = True
+    """Save the replay buffer beside each checkpoint (~1.3 kB per transition), so a resumed run samples as before."""
+    max_steps: int | None = None
+    """Stop (with a checkpoint to resume from) once this many env steps are done in all; None: the whole schedule."""
     rainbow: RainbowConfig = RainbowConfig()
 
     def __post_init__(self) -> None:
@@ -94,37 +101,60 @@ def _make_env(penalty: float, keep_image: bool) -> Callable[[], gym.Env]:
 
 
 class _DepthSource:
-    def __init__(self, depth: str) -> None:
+    def __init__(self, depth: str, weights: str | None = None) -> None:
         self.estimator = None
         if depth == "estimated":
             from monoavoid.perception.estimator import DepthEstimator
 
-            self.estimator = DepthEstimator()
+            self.estimator = DepthEstimator(weights)
 
     def features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         depth = obs["depth"] if self.estimator is None else self.estimator(obs["image"])
         return feature_vector(depth, obs["kinematics"])
 
 
-def greedy_evaluation(agent: RainbowAgent, source: _DepthSource, penalty: float, episodes: int, seed: int) -> dict:
+_EVAL_WORKER: dict = {}
+
+
+def _init_eval_worker(depth: str, depth_weights: str | None, penalty: float, atoms: int) -> None:
+    import monoavoid  # noqa: F401 - GL backend in the worker
+    from monoavoid.policy.network import RainbowNet
     from monoavoid.sim.env import StreetCourseEnv
 
-    env = StreetCourseEnv(action_mode="discrete", collision_penalty=penalty)
-    outcomes, lengths = [], []
-    try:
-        for i in range(episodes):
-            obs, _ = env.reset(seed=seed + i)
-            while True:
-                batch = {k: v[None] for k, v in obs.items()}
-                action = int(agent.act(source.features(batch), explore=False)[0])
-                obs, _, terminated, truncated, info = env.step(action)
-                if terminated or truncated:
-                    outcomes.append(info["outcome"])
-                    lengths.append(info["steps"])
-                    break
-    finally:
-        env.close()
-    completed = [n for o, n in zip(outcomes, lengths) if o == "completed"]
+    torch.set_num_threads(1)
+    _EVAL_WORKER.update(env=StreetCourseEnv(action_mode="discrete", collision_penalty=penalty),
+                        source=_DepthSource(depth, depth_weights), net=RainbowNet(atoms=atoms))
+
+
+def _eval_episode(task: tuple[int, dict, list[float]]) -> tuple[str, int]:
+    seed, weights, support = task
+    env, source, net = _EVAL_WORKER["env"], _EVAL_WORKER["source"], _EVAL_WORKER["net"]
+    net.load_state_dict(weights)
+    net.set_noise(False)
+    support_t = torch.tensor(support)
+    obs, _ = env.reset(seed=seed)
+    with torch.no_grad():
+        while True:
+            features = torch.from_numpy(source.features({k: v[None] for k, v in obs.items()}))
+            action = int(((net(features) * support_t).sum(-1)).argmax(dim=1)[0])
+            obs, _, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                return info["outcome"], info["steps"]
+
+
+def greedy_evaluation(agent: RainbowAgent, config: TrainPolicyConfig, penalty: float, episodes: int, seed: int) -> dict:
+    """Greedy (noise off) episodes on course seeds seed .. seed + episodes - 1, in `config.envs` spawned workers
+    (the training workers idle meanwhile, so the evaluation costs wall-clock, not extra cores)."""
+    import multiprocessing as mp
+
+    weights = {k: v.detach().clone() for k, v in agent.online.state_dict().items()}
+    support = agent.support.tolist()
+    context = mp.get_context("spawn")
+    with context.Pool(min(config.envs, episodes), initializer=_init_eval_worker,
+                      initargs=(config.depth, config.depth_weights, penalty, len(support))) as pool:
+        results = pool.map(_eval_episode, [(seed + i, weights, support) for i in range(episodes)], chunksize=1)
+    outcomes = [o for o, _ in results]
+    completed = [n for o, n in results if o == "completed"]
     return {"completion_rate": outcomes.count("completed") / episodes, "collision_rate": outcomes.count("collision") / episodes,
             "out_of_bounds_rate": outcomes.count("out_of_bounds") / episodes, "timeout_rate": outcomes.count("timeout") / episodes,
             "episode_length_mean": float(np.mean(completed)) if completed else None}
@@ -155,8 +185,12 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         restore_optimizer(agent.optimizer, tensors, meta["optimizer"])
         state = meta["state"]
         log.info("resumed at %d env steps (stage %d)", state["env_steps"], state["stage"])
-    source = _DepthSource(config.depth)
+    source = _DepthSource(config.depth, config.depth_weights)
     replay = PrioritizedReplay(config.replay_capacity, 160, config.rainbow.priority_alpha, seed=config.seed)
+    replay_path = out / "replay.npz"
+    if checkpoint.exists() and replay_path.exists():
+        replay.load(replay_path)
+        log.info("replay buffer restored: %d transitions", len(replay))
     writer = SummaryWriter(str(out / "tensorboard"))
     gamma, n = config.rainbow.gamma, config.rainbow.n_step
     returns = deque(maxlen=50)
@@ -166,9 +200,14 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         opt_tensors, opt_meta = optimizer_tensors(agent.optimizer)
         tensors = {**{f"online.{k}": v for k, v in agent.online.state_dict().items()},
                    **{f"target.{k}": v for k, v in agent.target.state_dict().items()}, **opt_tensors}
+        if config.save_replay:
+            replay.save(replay_path)  # first: a kill between the two leaves a buffer older than the checkpoint, never newer
         save_tensors(path, tensors, {"config": asdict(config), "optimizer": opt_meta, "state": state})
 
-    while state["stage"] < len(stages):
+    def budget_left() -> bool:
+        return config.max_steps is None or state["env_steps"] < config.max_steps
+
+    while state["stage"] < len(stages) and budget_left():
         penalty, stage_length = stages[state["stage"]]
         envs = gym.vector.AsyncVectorEnv([_make_env(penalty, config.depth == "estimated") for _ in range(config.envs)],
                                          context="spawn",
@@ -179,7 +218,7 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         episode_return = np.zeros(config.envs)
         start = time.perf_counter()
         try:
-            while state["stage_steps"] < stage_length:
+            while state["stage_steps"] < stage_length and budget_left():
                 actions = agent.act(features, explore=True)
                 obs, rewards, terminated, truncated, infos = envs.step(actions)
                 next_features = source.features(obs)
@@ -223,7 +262,7 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
                     writer.add_scalar("charts/episode_return", float(np.mean(returns)), state["env_steps"])
                     writer.add_scalar("charts/completion_rate", float(np.mean(completions)), state["env_steps"])
                 if state["env_steps"] % config.eval_every < config.envs:
-                    evaluation = greedy_evaluation(agent, source, penalty, config.eval_episodes, EVAL_SEED)
+                    evaluation = greedy_evaluation(agent, config, penalty, config.eval_episodes, EVAL_SEED)
                     evaluation.update(env_steps=state["env_steps"], stage=state["stage"], penalty=penalty)
                     state["evaluations"].append(evaluation)
                     writer.add_scalar("eval/completion_rate", evaluation["completion_rate"], state["env_steps"])
@@ -246,12 +285,48 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         finally:
             envs.close()
         state["wall_s"] += time.perf_counter() - start
+        if state["stage_steps"] < stage_length:  # stopped by max_steps: resume this stage later
+            save(checkpoint)
+            break
+        best = out / f"best_stage{state['stage']}.safetensors"
+        if best.exists():  # the next stage continues from this stage's best greedy policy, not its last
+            weights, _ = load_tensors(best, f"monoavoid train-policy --out {out}")
+            agent.online.load_state_dict(weights)
+            agent.target.load_state_dict(weights)
         state["stage"] += 1
         state["stage_steps"] = 0
         state["best_completion"] = -1.0  # each stage keeps its own best
         save(checkpoint)
     writer.close()
-    summary = {"config": asdict(config), **{k: state[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps")},
+    summary = {"config": asdict(config), **{k: state[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps", "stage")},
                "evaluations": state["evaluations"], "git_revision": git_revision()}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     return summary
+
+
+def export_policy(run_dir: str | Path, stage: int, dest: str | Path, evaluation: dict | None = None) -> Path:
+    """Copy the best greedy policy of curriculum `stage` of a run to `dest` with a sidecar: training config,
+    the stage's penalty, the env steps it was selected at, every training evaluation (the learning curve),
+    wall-clock, machine and git revision; `evaluation` (an `evaluate` summary) is recorded when given."""
+    import platform
+
+    run_dir = Path(run_dir)
+    how = f"monoavoid train-policy --out {run_dir}"
+    tensors, best = load_tensors(run_dir / f"best_stage{stage}.safetensors", how)
+    _, checkpoint = load_tensors(run_dir / "checkpoint.safetensors", how)
+    state = checkpoint["state"]
+    config = best["config"]
+    sidecar = {
+        "config": config, "depth": config["depth"], "penalty": best["penalty"], "stage": stage,
+        "selected_at_env_steps": best["evaluation"]["env_steps"],
+        "selection": f"greedy evaluation with the highest completion on {config['eval_episodes']} held-out seeds "
+                     f"({EVAL_SEED:,}+) within stage {stage}",
+        "selection_evaluation": best["evaluation"], "training_evaluations": state["evaluations"],
+        "training_env_steps_run": state["env_steps"], "training_wall_clock_s": state["wall_s"],
+        "first_80_steps": state.get("first_80_steps"),
+        "machine": f"{os.cpu_count()} cores {platform.processor() or platform.machine()}, torch {torch.__version__}",
+        "git_revision": git_revision(),
+    }
+    if evaluation is not None:
+        sidecar["evaluation"] = evaluation
+    return save_tensors(dest, tensors, sidecar)

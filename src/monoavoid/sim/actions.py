@@ -70,3 +70,10 @@ def velocity_action(forward_mps: float, lateral_mps: float = 0.0, yaw_rate_rps: 
 def action_to_velocity(action: np.ndarray) -> np.ndarray:
     """Body-frame command (forward m/s, lateral m/s, yaw rate rad/s), float32 (3,), of a normalised action."""
     return (np.asarray(action, np.float32) * VELOCITY_SCALE).astype(np.float32)
+
+
+def nearest_paper_action(action: np.ndarray) -> int:
+    """The paper action whose velocity command is nearest (Euclidean, m/s and rad/s) to a normalised velocity
+    action: how the collision predictor reads the intent of a pilot that flies the velocity env."""
+    velocity = action_to_velocity(action)
+    return int(np.argmin(np.linalg.norm(_TABLE - velocity, axis=1)))

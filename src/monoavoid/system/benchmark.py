@@ -166,6 +166,31 @@ def run_depth_net_benchmark(batch: int = 8, repeats: int = 30) -> dict | None:
     return out
 
 
+def run_training_benchmark(depth: str = "true", steps: int = 6000, envs: int = 2) -> dict:
+    """Rainbow training throughput: env steps per second of wall-clock including the gradient updates
+    (1 per 2 env steps, as in training) over `steps` steps, both cores, no evaluation."""
+    import tempfile
+
+    from monoavoid.policy.training import TrainPolicyConfig, train_policy
+
+    with tempfile.TemporaryDirectory() as tmp:
+        summary = train_policy(TrainPolicyConfig(depth=depth, penalty_schedule=f"20:{steps}", out_dir=tmp, envs=envs,
+                                                 learning_starts=256, eval_every=10**9, checkpoint_every=10**9))
+    return {f"train_{depth}_env_steps_per_s": summary["env_steps"] / summary["wall_s"], "steps": summary["env_steps"],
+            "updates": summary["updates"], "envs": envs}
+
+
+def run_evaluation_benchmark(system: str = "hybrid-expert", episodes: int = 20, workers: int = 2, seed: int = 10_000) -> dict:
+    """Wall-clock of `monoavoid evaluate` for `episodes` episodes, projected to 1000 (both cores)."""
+    from monoavoid.system.evaluation import EvaluateConfig, evaluate
+    from monoavoid.system.systems import SystemConfig
+
+    summary = evaluate(EvaluateConfig(system=SystemConfig(system=system, depth="estimated"), episodes=episodes, seed=seed,
+                                      workers=workers))
+    return {"system": system, "episodes": episodes, "workers": workers, "wall_s": summary["wall_clock_s"],
+            "projected_min_per_1000_episodes": summary["wall_clock_s"] * 1000 / episodes / 60}
+
+
 def machine_info(one_core: bool) -> dict:
     return {
         "cpu": _cpu_name(),
@@ -177,12 +202,19 @@ def machine_info(one_core: bool) -> dict:
     }
 
 
-def run_benchmark(config: BenchmarkConfig, json_path: str | Path | None = None) -> dict:
+def run_benchmark(config: BenchmarkConfig, json_path: str | Path | None = None, training: bool = False,
+                  evaluation: bool = False) -> dict:
     results = {"machine": machine_info(config.one_core), "env": run_env_benchmark(config),
                "planner": run_planner_benchmark(config, plans=config.plans)}
     depth_net = run_depth_net_benchmark()
     if depth_net is not None:
         results["depth_net"] = depth_net
+    if config.one_core and (training or evaluation):
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))  # these use every core
+    if training:
+        results["training"] = {**run_training_benchmark("true"), **run_training_benchmark("estimated")}
+    if evaluation:
+        results["evaluation"] = run_evaluation_benchmark()
     if json_path is not None:
         path = Path(json_path)
         path.parent.mkdir(parents=True, exist_ok=True)

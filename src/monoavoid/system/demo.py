@@ -22,8 +22,8 @@ PANEL = (288, 512)
 
 @dataclass(frozen=True)
 class DemoConfig:
-    system: str = "expert-only"
-    """Any `monoavoid evaluate --system` that is built: straight, dodge, expert-only, astar-only."""
+    system: str = "hybrid-expert"
+    """Any `monoavoid evaluate --system`; the default is the paper's system (Rainbow + predictor + expert)."""
     depth: str = "estimated"
     """"estimated" (the shipped depth CNN) or "true"."""
     expert: str = "improved"

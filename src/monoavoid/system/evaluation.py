@@ -14,6 +14,7 @@ import logging
 import math
 import multiprocessing as mp
 import os
+import queue
 import time
 import traceback
 from collections.abc import Callable
@@ -87,6 +88,17 @@ def fly_episode(env, pilot, seed: int, record: bool = False) -> dict:
     return row
 
 
+def _maybe_crash_for_test(seed: int) -> None:
+    """Fault injection for the test of a dying worker: MONOAVOID_CRASH_ONCE=SEED:MARKER_FILE kills this process
+    (once: the marker file records it) when it starts flying course SEED."""
+    spec = os.environ.get("MONOAVOID_CRASH_ONCE")
+    if spec:
+        crash_seed, marker = spec.split(":", 1)
+        if int(crash_seed) == seed and not os.path.exists(marker):
+            Path(marker).write_text("crashed")
+            os._exit(3)
+
+
 def _worker(config: SystemConfig, tasks: mp.Queue, results: mp.Queue) -> None:
     env = build_env(config)
     pilot = build_pilot(config, env.unwrapped.config)
@@ -94,6 +106,8 @@ def _worker(config: SystemConfig, tasks: mp.Queue, results: mp.Queue) -> None:
         seed = tasks.get()
         if seed is None:
             break
+        results.put({"started": seed, "pid": os.getpid()})  # so the parent knows what a dead worker was flying
+        _maybe_crash_for_test(seed)
         try:
             results.put(fly_episode(env, pilot, seed))
         except Exception:  # noqa: BLE001 - report any failure with its seed; the parent reruns it once
@@ -210,13 +224,32 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
             results: mp.Queue = context.Queue()
             for s in todo:
                 tasks.put(s)
-            workers = [context.Process(target=_worker, args=(config.system, tasks, results), daemon=True)
-                       for _ in range(min(config.workers, len(todo)))]
-            for w in workers:
-                w.start()
+            def start_worker():
+                worker = context.Process(target=_worker, args=(config.system, tasks, results), daemon=True)
+                worker.start()
+                return worker
+
+            workers = [start_worker() for _ in range(min(config.workers, len(todo)))]
+            flying: dict[int, int] = {}  # worker pid -> seed it is flying
             pending = len(todo)
             while pending:
-                row = results.get()
+                try:
+                    row = results.get(timeout=5)
+                except queue.Empty:
+                    for i, worker in enumerate(workers):
+                        if worker.is_alive() or worker.exitcode == 0:
+                            continue
+                        seed = flying.pop(worker.pid, None)
+                        log.warning("worker %d died (exit code %s) flying course seed %s; starting another",
+                                    worker.pid, worker.exitcode, seed)
+                        workers[i] = start_worker()
+                        if seed is not None:
+                            results.put({"seed": seed, "outcome": "error",
+                                         "error": f"worker process died with exit code {worker.exitcode}"})
+                    continue
+                if "started" in row:
+                    flying[row["pid"]] = row["started"]
+                    continue
                 seed = int(row["seed"])
                 if row["outcome"] == "error" and seed not in retried:
                     log.warning("episode with course seed %d failed, rerunning once:\n%s", seed, row["error"])

@@ -17,10 +17,7 @@ from monoavoid.sim.pilots import DepthDodgePilot, Pilot, StraightPilot
 from monoavoid.system.hybrid import HybridPilot
 
 SYSTEMS = ("straight", "dodge", "expert-only", "astar-only", "rl", "hybrid-expert", "hybrid-astar")
-NOT_YET = {
-    "hybrid-expert": "the Rainbow policy and the collision predictor",
-    "hybrid-astar": "the Rainbow policy and the collision predictor",
-}
+TRIGGERS = ("learned", "corridor")
 
 
 @dataclass(frozen=True)
@@ -30,12 +27,19 @@ class SystemConfig:
     """"true" (the env's depth) or "estimated" (the depth CNN's)."""
     expert: str = "improved"
     """"paper" (Algorithm 1) or "improved" (corridor-clearing)."""
+    trigger: str = "learned"
+    """"learned": the collision predictor (trained on the nominal pilot's flights: RL or straight line);
+    "corridor": the geometric stand-in (obstacle in the drone's corridor nearer than `trigger_range_m`)."""
     trigger_range_m: float = 8.0
-    """Stand-in trigger: obstacle in the corridor nearer than this starts the contingency."""
     threshold: float = 0.5
     depth_weights: str | None = None
     policy_weights: str | None = None
-    """Rainbow weights for `rl` (default: the shipped policy for the depth mode)."""
+    """Rainbow weights for `rl` and the hybrids (default: the shipped policy for the depth mode)."""
+    forward_margin: float | None = None
+    """RL pilot: fly FORWARD unless another action's expected return is larger by more than this (None: the
+    policy sidecar's value, 0 if it has none; 0 = plain argmax)."""
+    collision_weights: str | None = None
+    """Collision predictor weights (default: the shipped one for the nominal pilot)."""
 
     def __post_init__(self) -> None:
         if self.system not in SYSTEMS:
@@ -44,9 +48,8 @@ class SystemConfig:
             raise ValueError(f"depth must be 'true' or 'estimated', got {self.depth!r}")
         if self.expert not in ("paper", "improved"):
             raise ValueError(f"expert must be 'paper' or 'improved', got {self.expert!r}")
-        if self.system in NOT_YET:
-            raise ValueError(f"system {self.system!r} needs {NOT_YET[self.system]}, which is not built yet; "
-                             f"available now: straight, dodge, expert-only, astar-only, rl")
+        if self.trigger not in TRIGGERS:
+            raise ValueError(f"trigger must be one of {', '.join(TRIGGERS)}, got {self.trigger!r}")
 
 
 def build_env(config: SystemConfig, env_config: EnvConfig | None = None):
@@ -59,21 +62,39 @@ def build_env(config: SystemConfig, env_config: EnvConfig | None = None):
     return env
 
 
+def _rl_pilot(config: SystemConfig, key: str) -> Pilot:
+    from monoavoid.policy.pilot import RLPilot, shipped_policy_weights
+
+    weights = config.policy_weights or shipped_policy_weights("policy_true_l20" if config.depth == "true" else "policy")
+    return RLPilot(weights, depth_key=key, forward_margin=config.forward_margin)
+
+
+def _trigger(config: SystemConfig, env_config: EnvConfig, key: str, nominal: str):
+    if config.trigger == "corridor":
+        return CorridorTrigger(env_config, depth_key=key, range_m=config.trigger_range_m)
+    from monoavoid.safety.predictor import LearnedPredictor, shipped_collision_weights
+
+    return LearnedPredictor(config.collision_weights or shipped_collision_weights(nominal), depth_key=key)
+
+
 def build_pilot(config: SystemConfig, env_config: EnvConfig | None = None) -> Pilot:
     env_config = env_config or EnvConfig()
     key = "depth_estimate" if config.depth == "estimated" else "depth"
     if config.system == "straight":
         return StraightPilot()
     if config.system == "rl":
-        from monoavoid.policy.pilot import RLPilot, shipped_policy_weights
-
-        weights = config.policy_weights or shipped_policy_weights("policy_true_l20" if config.depth == "true" else "policy")
-        return RLPilot(weights, depth_key=key)
+        return _rl_pilot(config, key)
     if config.system == "dodge":
         return DepthDodgePilot(env_config, depth_key=key)
-    trigger = CorridorTrigger(env_config, depth_key=key, range_m=config.trigger_range_m)
+    expert = make_expert(config.expert, env_config, key)
     if config.system == "expert-only":
-        return HybridPilot(StraightPilot(), trigger, make_expert(config.expert, env_config, key), config.threshold)
+        return HybridPilot(StraightPilot(), _trigger(config, env_config, key, "straight"), expert, config.threshold)
     if config.system == "astar-only":
-        return HybridPilot(StraightPilot(), trigger, AStarPlanner(env_config, key), config.threshold)
+        return HybridPilot(StraightPilot(), _trigger(config, env_config, key, "straight"), AStarPlanner(env_config, key),
+                           config.threshold)
+    if config.system == "hybrid-expert":
+        return HybridPilot(_rl_pilot(config, key), _trigger(config, env_config, key, "rl"), expert, config.threshold)
+    if config.system == "hybrid-astar":
+        return HybridPilot(_rl_pilot(config, key), _trigger(config, env_config, key, "rl"), AStarPlanner(env_config, key),
+                           config.threshold)
     raise ValueError(f"system {config.system!r} is not buildable")

@@ -1,0 +1,43 @@
+"""The collision prediction network of the paper's Table 4.
+
+Input: the policy's 160-vector (normalised depth 144 + kinematics 16; Table 4's "input length 10" contradicts
+the text, which says the input is the policy input). 160 -> 256 -> 256 -> 128 -> 32 (LeakyReLU), concatenated
+with the one-hot of the action the pilot intends (32 + 4), -> 32 -> 32 -> 32 (LeakyReLU) -> 2 logits
+(no collision, collision); softmax gives P(collision within the next 10 steps)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from monoavoid.sim.actions import PaperAction
+
+FEATURES = 160
+ACTIONS = len(PaperAction)
+
+
+class CollisionNet(nn.Module):
+    def __init__(self, features: int = FEATURES, actions: int = ACTIONS) -> None:
+        super().__init__()
+        self.actions = actions
+        self.state = nn.Sequential(
+            nn.Linear(features, 256), nn.LeakyReLU(),
+            nn.Linear(256, 256), nn.LeakyReLU(),
+            nn.Linear(256, 128), nn.LeakyReLU(),
+            nn.Linear(128, 32), nn.LeakyReLU(),
+        )
+        self.head = nn.Sequential(
+            nn.Linear(32 + actions, 32), nn.LeakyReLU(),
+            nn.Linear(32, 32), nn.LeakyReLU(),
+            nn.Linear(32, 32), nn.LeakyReLU(),
+            nn.Linear(32, 2),
+        )
+
+    def forward(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """features [B, 160] float, action [B] int64 paper-action index -> logits [B, 2]."""
+        one_hot = nn.functional.one_hot(action.long(), self.actions).to(features.dtype)
+        return self.head(torch.cat([self.state(features), one_hot], dim=1))
+
+    @torch.no_grad()
+    def collision_probability(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return torch.softmax(self(features, action), dim=1)[:, 1]

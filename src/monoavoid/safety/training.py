@@ -1,0 +1,166 @@
+"""`monoavoid train-collision`: supervised training of the collision predictor.
+
+Cross entropy; every batch holds 25 % positive and 75 % negative frames (the paper's sampling); a held-out
+set of whole episodes (never single frames) picks the best checkpoint by average precision on the natural
+class balance. Checkpoints (network, optimiser, counters) are written atomically and resume after a kill.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from monoavoid.safety.collection import SOURCE_SHIFT, CollisionData, load_collision_data
+from monoavoid.safety.metrics import natural_balance, paper_protocol
+from monoavoid.safety.network import CollisionNet
+from monoavoid.weights_io import atomic_write_text, git_revision, load_tensors, optimizer_tensors, restore_optimizer, save_tensors
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainCollisionConfig:
+    data: tuple[str, ...] = ("data/collision_rl",)
+    train_only: tuple[str, ...] = ()
+    """Extra folders used for training only (e.g. straight-line flights beside the RL pilot's own data);
+    validation always comes from episodes of `data`."""
+    out_dir: str = "runs/collision_rl"
+    batches: int = 20_000
+    batch_size: int = 64
+    positive_fraction: float = 0.25
+    lr: float = 1e-3
+    weight_decay: float = 1e-5
+    val_fraction: float = 0.15
+    """Fraction of episodes (by course seed) held out for validation."""
+    eval_every: int = 1_000
+    seed: int = 0
+    notes: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not 0 < self.positive_fraction < 1:
+            raise ValueError(f"positive_fraction must lie in (0, 1), got {self.positive_fraction}")
+        if not 0 < self.val_fraction < 1:
+            raise ValueError(f"val_fraction must lie in (0, 1), got {self.val_fraction}")
+        if self.batches < 1 or self.batch_size < 4:
+            raise ValueError("batches must be >= 1 and batch_size >= 4")
+
+
+def split_by_episode(data: CollisionData, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Boolean train and validation masks over frames; whole episodes go to one side."""
+    seeds = np.array(sorted(data.outcomes))
+    rng = np.random.default_rng(seed)
+    val_seeds = rng.choice(seeds, max(1, int(round(val_fraction * len(seeds)))), replace=False)
+    val = np.isin(data.episode, val_seeds)
+    return ~val, val
+
+
+def predict(net: CollisionNet, features: np.ndarray, actions: np.ndarray, batch: int = 8192) -> np.ndarray:
+    net.eval()
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(features), batch):
+            out.append(net.collision_probability(torch.from_numpy(features[i:i + batch]),
+                                                 torch.from_numpy(actions[i:i + batch])).numpy())
+    net.train()
+    return np.concatenate(out) if out else np.zeros(0, np.float32)
+
+
+def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None] | None = None) -> dict:
+    from torch.utils.tensorboard import SummaryWriter
+
+    torch.manual_seed(config.seed)
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data = load_collision_data(*config.data, *config.train_only)
+    own = data.episode < (len(config.data) << SOURCE_SHIFT)  # episodes of `data`, not of `train_only`
+    train_mask, val_mask = split_by_episode(data.subset(own), config.val_fraction, config.seed)
+    val = data.subset(own).subset(val_mask)
+    train = data.subset(~np.isin(data.episode, val.episode))
+    pos, neg = np.flatnonzero(train.labels), np.flatnonzero(~train.labels)
+    if len(pos) == 0 or not val.labels.any():
+        raise ValueError(f"{', '.join(config.data)}: {len(pos)} positive training frames and {int(val.labels.sum())} "
+                         "positive validation frames; collect more episodes (or a pilot that collides more)")
+    sizes = {"frames": int(len(data.labels)), "positive_frames": int(data.labels.sum()), "episodes": data.episodes,
+             "train_frames": int(len(train.labels)), "train_positive_frames": int(len(pos)),
+             "val_frames": int(len(val.labels)), "val_positive_frames": int(val.labels.sum()),
+             "val_episodes": val.episodes}
+    log.info("data: %s", sizes)
+    net = CollisionNet()
+    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    state = {"batches": 0, "wall_s": 0.0, "best_ap": -1.0, "best_batches": 0, "history": []}
+    checkpoint = out / "checkpoint.safetensors"
+    if checkpoint.exists():
+        tensors, meta = load_tensors(checkpoint, f"monoavoid train-collision --out {out}")
+        net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+        restore_optimizer(optimizer, tensors, meta["optimizer"])
+        state = meta["state"]
+        log.info("resumed at batch %d", state["batches"])
+    rng = np.random.default_rng([config.seed, state["batches"]])
+    n_pos = max(1, int(round(config.batch_size * config.positive_fraction)))
+    n_neg = config.batch_size - n_pos
+    features, actions = torch.from_numpy(train.features), torch.from_numpy(train.actions)
+    targets = torch.from_numpy(train.labels.astype(np.int64))
+    loss_fn = torch.nn.CrossEntropyLoss()
+    writer = SummaryWriter(str(out / "tensorboard"))
+    start = time.perf_counter()
+    while state["batches"] < config.batches:
+        idx = torch.from_numpy(np.concatenate([rng.choice(pos, n_pos), rng.choice(neg, n_neg)]))
+        loss = loss_fn(net(features[idx], actions[idx]), targets[idx])
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        state["batches"] += 1
+        if state["batches"] % 100 == 0:
+            writer.add_scalar("train/loss", loss.item(), state["batches"])
+        if state["batches"] % config.eval_every == 0 or state["batches"] == config.batches:
+            p = predict(net, val.features, val.actions)
+            natural = natural_balance(p, val.labels)
+            protocol = paper_protocol(p, val.labels, batches=2_000, seed=config.seed)
+            entry = {"batches": state["batches"], "val_loss": natural["cross_entropy"], "val_ap": natural["average_precision"],
+                     "val_auroc": natural["auroc"], "val_recall": natural["recall"], "val_precision": natural["precision"],
+                     "val_protocol_f1": protocol["f1"], "val_protocol_recall": protocol["recall"]}
+            state["history"].append(entry)
+            for key, value in entry.items():
+                if key != "batches":
+                    writer.add_scalar(f"val/{key[4:]}", value, state["batches"])
+            state["wall_s"] += time.perf_counter() - start
+            start = time.perf_counter()
+            if natural["average_precision"] > state["best_ap"]:
+                state["best_ap"] = natural["average_precision"]
+                state["best_batches"] = state["batches"]
+                save_tensors(out / "best.safetensors", net.state_dict(), {
+                    "config": asdict(config), "data": sizes, "validation": entry, "git_revision": git_revision()})
+            opt_tensors, opt_meta = optimizer_tensors(optimizer)
+            save_tensors(checkpoint, {**{f"net.{k}": v for k, v in net.state_dict().items()}, **opt_tensors},
+                         {"config": asdict(config), "optimizer": opt_meta, "state": state})
+            message = (f"batch {state['batches']}: val loss {entry['val_loss']:.4f}, AP {entry['val_ap']:.3f}, "
+                       f"recall {entry['val_recall']:.3f}, protocol F1 {entry['val_protocol_f1']:.3f}")
+            log.info(message)
+            if progress:
+                progress(message)
+    writer.close()
+    summary = {"config": asdict(config), "data": sizes, **{k: state[k] for k in ("batches", "wall_s", "best_ap", "best_batches")},
+               "history": state["history"], "git_revision": git_revision()}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    return summary
+
+
+def export_collision_weights(run_dir: str | Path, dest: str | Path, evaluation: dict | None = None) -> Path:
+    """Copy a run's best network to `dest` (.safetensors) with a sidecar: training config, data sizes,
+    validation figures, wall-clock and (when given) the fresh-seed evaluation."""
+    run_dir = Path(run_dir)
+    tensors, sidecar = load_tensors(run_dir / "best.safetensors", f"monoavoid train-collision --out {run_dir}")
+    summary_path = run_dir / "summary.json"
+    if summary_path.exists():
+        summary = json.loads(summary_path.read_text())
+        sidecar.update(wall_s=summary["wall_s"], batches_trained=summary["batches"], best_batches=summary["best_batches"])
+    if evaluation is not None:
+        sidecar["evaluation"] = evaluation
+    return save_tensors(dest, tensors, sidecar)

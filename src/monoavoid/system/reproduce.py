@@ -1,0 +1,235 @@
+"""`monoavoid reproduce`: every table of the paper from the shipped weights (or, with `--retrain`, from
+scratch), written to REPORT.md beside the paper's figures.
+
+Each part writes its JSON (and the evaluations their per-episode CSVs) under `out_dir`; a rerun skips parts
+whose JSON exists and resumes evaluations from their CSVs, so an interrupted run loses nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from monoavoid.system.evaluation import EvaluateConfig, evaluate
+from monoavoid.system.systems import SystemConfig
+from monoavoid.weights_io import atomic_write_text, git_revision
+
+log = logging.getLogger(__name__)
+PARTS = ("depth", "policy", "collision", "systems", "sweep")
+TABLE6 = ("hybrid-astar", "hybrid-expert", "rl", "expert-only")
+WEIGHT_NAMES = ("depth", "policy_l20", "policy_l30", "policy", "policy_true_l20", "collision_rl", "collision_straight")
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    episodes: int = 1000
+    """Episodes of the rows with bars: hybrid-expert and the final (lambda 40) RL policy (Tables 3 and 6)."""
+    other_episodes: int = 1000
+    """Episodes of every other row: hybrid-astar, expert-only, lambda 20 and 30 estimated, lambda 20 true."""
+    sweep_episodes: int = 100
+    sweep_thresholds: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+    seed: int = 10_000
+    """Course seeds seed .. seed + episodes - 1 for every system (paired)."""
+    collision_seed: int = 3_000_000
+    collision_episodes: int = 200
+    depth_frames: int = 1405
+    depth_seed: int = 1_000_000
+    workers: int = 2
+    out_dir: str = "out/reproduce"
+    parts: tuple[str, ...] = PARTS
+    retrain: bool = False
+    runs_dir: str = "runs/reproduce"
+    weights: dict[str, str] = field(default_factory=dict)
+    """Overrides of the weight files by name (see WEIGHT_NAMES); default: shipped (or retrained)."""
+
+    def __post_init__(self) -> None:
+        unknown = set(self.parts) - set(PARTS)
+        if unknown:
+            raise ValueError(f"unknown parts {sorted(unknown)}; choose from {', '.join(PARTS)}")
+        if self.episodes < 1 or self.other_episodes < 1 or self.sweep_episodes < 1:
+            raise ValueError("episode counts must be >= 1")
+        if not all(0 <= t <= 1 for t in self.sweep_thresholds):
+            raise ValueError(f"sweep thresholds must lie in [0, 1], got {list(self.sweep_thresholds)}")
+
+
+def shipped_weights() -> dict[str, str]:
+    from importlib import resources
+
+    root = resources.files("monoavoid") / "weights"
+    return {name: str(root / f"{name}.safetensors") for name in WEIGHT_NAMES}
+
+
+def retrain_all(config: ReproduceConfig, progress: Callable[[str], None]) -> dict[str, str]:
+    """The whole pipeline from nothing, with the settings the shipped weights were made with."""
+    from monoavoid.perception.collection import CollectConfig, collect_depth
+    from monoavoid.perception.training import TrainDepthConfig, export_depth_weights, train_depth
+    from monoavoid.policy.training import TrainPolicyConfig, export_policy, train_policy
+    from monoavoid.safety.collection import CollectCollisionConfig, collect_collision
+    from monoavoid.safety.training import TrainCollisionConfig, export_collision_weights, train_collision
+
+    runs = Path(config.runs_dir)
+    weights = {}
+    progress("retrain: depth data")
+    collect_depth(CollectConfig(frames=14_048, seed=0, out_dir=str(runs / "data_depth")))
+    train_depth(TrainDepthConfig(data_dir=str(runs / "data_depth"), out_dir=str(runs / "depth"), epochs=10), progress)
+    weights["depth"] = str(export_depth_weights(runs / "depth", runs / "weights" / "depth.safetensors"))
+    progress("retrain: Rainbow, estimated depth, lambda 20 -> 30 -> 40")
+    train_policy(TrainPolicyConfig(depth="estimated", penalty_schedule="20:70000,30:30000,40:30000",
+                                   out_dir=str(runs / "policy"), eval_episodes=10, depth_weights=weights["depth"]), progress)
+    for stage, name in enumerate(("policy_l20", "policy_l30", "policy")):
+        weights[name] = str(export_policy(runs / "policy", stage, runs / "weights" / f"{name}.safetensors"))
+    progress("retrain: Rainbow, true depth, lambda 20")
+    train_policy(TrainPolicyConfig(depth="true", penalty_schedule="20:50000", out_dir=str(runs / "policy_true"),
+                                   eval_episodes=10), progress)
+    weights["policy_true_l20"] = str(export_policy(runs / "policy_true", 0, runs / "weights" / "policy_true_l20.safetensors"))
+    for pilot, episodes in (("rl", 500), ("straight", 1000)):
+        progress(f"retrain: collision data and predictor, {pilot} pilot")
+        data = str(runs / f"data_collision_{pilot}")
+        collect_collision(CollectCollisionConfig(pilot=pilot, episodes=episodes, seed=0, out_dir=data,
+                                                 policy_weights=weights["policy"], depth_weights=weights["depth"]))
+        sources = (data, str(runs / "data_collision_straight")) if pilot == "rl" else (data,)
+        if pilot == "rl":
+            collect_collision(CollectCollisionConfig(pilot="straight", episodes=1000, seed=0, out_dir=sources[1],
+                                                     depth_weights=weights["depth"]))
+        run = runs / f"collision_{pilot}"
+        train_collision(TrainCollisionConfig(data=sources, out_dir=str(run)), progress)
+        weights[f"collision_{pilot}"] = str(export_collision_weights(run, runs / "weights" / f"collision_{pilot}.safetensors"))
+    return weights
+
+
+def _cached(path: Path, make: Callable[[], dict]) -> dict:
+    if path.exists():
+        return json.loads(path.read_text())
+    result = make()
+    atomic_write_text(path, json.dumps(result, indent=2))
+    return result
+
+
+def _evaluate(config: ReproduceConfig, weights: dict[str, str], name: str, system: str, episodes: int,
+              depth: str = "estimated", policy: str = "policy", threshold: float = 0.5) -> dict:
+    out = Path(config.out_dir) / "evaluations"
+    collision = weights["collision_straight" if system == "expert-only" else "collision_rl"]
+    system_config = SystemConfig(system=system, depth=depth, threshold=threshold, depth_weights=weights["depth"],
+                                 policy_weights=weights[policy], collision_weights=collision)
+    json_path = out / f"{name}.json"
+    if json_path.exists():
+        summary = json.loads(json_path.read_text())
+        if summary["episodes"] == episodes:
+            return summary
+    return evaluate(EvaluateConfig(system=system_config, episodes=episodes, seed=config.seed, workers=config.workers,
+                                   csv_path=str(out / f"{name}.csv")), json_path)
+
+
+def machine_description() -> dict:
+    import mujoco
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "torch": torch.__version__,
+            "mujoco": mujoco.__version__, "platform": platform.platform(), "gl": os.environ.get("MUJOCO_GL", "")}
+
+
+def reproduce(config: ReproduceConfig, progress: Callable[[str], None] = print) -> Path:
+    """Run the parts, write `out_dir/REPORT.md`; returns its path."""
+    from monoavoid.system.report import write_report
+
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    weights = shipped_weights()
+    if config.retrain:
+        weights.update(retrain_all(config, progress))
+    weights.update(config.weights)
+    missing = [f"{name} ({path})" for name, path in weights.items() if not Path(path).exists()]
+    if missing:
+        raise FileNotFoundError(f"weights not found: {', '.join(missing)}; reinstall the package or pass --retrain")
+    results: dict = {"config": asdict(config), "weights": weights, "machine": machine_description(),
+                     "git_revision": git_revision(), "wall_clock_s": {}}
+    if "depth" in config.parts:
+        start = time.perf_counter()
+        progress("Table 2: depth CNN on fresh frames")
+        from monoavoid.perception.evaluation import EvalDepthConfig, depth_figure, evaluate_depth
+
+        results["depth"] = _cached(out / "depth.json", lambda: evaluate_depth(EvalDepthConfig(
+            frames=config.depth_frames, seed=config.depth_seed, weights=weights["depth"])))
+        if not (out / "depth_figure.png").exists():
+            depth_figure(out / "depth_figure.png", seed=config.depth_seed + 1_000_000, frames=4, weights=weights["depth"])
+        results["wall_clock_s"]["depth"] = time.perf_counter() - start
+    if "policy" in config.parts:
+        start = time.perf_counter()
+        from monoavoid.policy.learning_curve import plot_learning_curve
+        from monoavoid.weights_io import load_tensors
+
+        results["policy"] = {}
+        for label, policy, depth, episodes in (("20 estimated", "policy_l20", "estimated", config.other_episodes),
+                                               ("30 estimated", "policy_l30", "estimated", config.other_episodes),
+                                               ("40 estimated", "policy", "estimated", config.episodes),
+                                               ("20 true", "policy_true_l20", "true", config.other_episodes)):
+            progress(f"Table 3: Rainbow lambda {label}, {episodes} episodes")
+            name = "rl" if policy == "policy" else f"rl_{policy}"
+            results["policy"][label] = _evaluate(config, weights, name, "rl", episodes, depth, policy)
+        curves = {}
+        for label, policy in (("estimated depth", "policy"), ("true depth, lambda 20", "policy_true_l20")):
+            _, sidecar = load_tensors(weights[policy], "monoavoid export-policy")
+            curves[label] = sidecar.get("training_evaluations", [])
+            results["policy"].setdefault("training", {})[label] = {
+                k: sidecar.get(k) for k in ("training_env_steps_run", "training_wall_clock_s", "first_80_steps",
+                                            "selected_at_env_steps", "machine")}
+        plot_learning_curve(curves, out / "learning_curve.png")
+        results["wall_clock_s"]["policy"] = time.perf_counter() - start
+    if "collision" in config.parts:
+        start = time.perf_counter()
+        from monoavoid.safety.collection import CollectCollisionConfig, collect_collision, load_collision_data
+        from monoavoid.safety.evaluation import collision_figure, evaluate_collision, load_net
+
+        results["collision"] = {}
+        for pilot in ("rl", "straight"):
+            progress(f"Table 5: collision predictor, {pilot} pilot, {config.collision_episodes} fresh episodes")
+
+            def run(pilot: str = pilot) -> dict:
+                data = out / f"collision_data_{pilot}"
+                collect_collision(CollectCollisionConfig(
+                    pilot=pilot, episodes=config.collision_episodes, seed=config.collision_seed, out_dir=str(data),
+                    workers=config.workers, policy_weights=weights["policy"], depth_weights=weights["depth"]))
+                figures, _ = evaluate_collision(load_net(weights[f"collision_{pilot}"]), load_collision_data(data),
+                                                seed=config.collision_seed)
+                return figures
+
+            results["collision"][pilot] = _cached(out / f"collision_{pilot}.json", run)
+            collision_figure(results["collision"][pilot], out / f"collision_{pilot}.png",
+                             f"collision predictor, {pilot} pilot, fresh seeds")
+        results["wall_clock_s"]["collision"] = time.perf_counter() - start
+    if "systems" in config.parts:
+        results["systems"] = {}
+        for system in TABLE6:
+            start = time.perf_counter()
+            episodes = config.episodes if system in ("hybrid-expert", "rl") else config.other_episodes
+            progress(f"Table 6: {system}, {episodes} episodes")
+            results["systems"][system] = _evaluate(config, weights, system, system, episodes)
+            results["wall_clock_s"][f"systems/{system}"] = time.perf_counter() - start
+    if "sweep" in config.parts:
+        start = time.perf_counter()
+        from monoavoid.system.report import plot_threshold_sweep
+
+        sweep = {}
+        for threshold in config.sweep_thresholds:
+            progress(f"threshold sweep: hybrid-expert at {threshold:g}, {config.sweep_episodes} episodes")
+            sweep[f"{threshold:g}"] = _evaluate(config, weights, f"sweep_hybrid-expert_{threshold:g}", "hybrid-expert",
+                                                config.sweep_episodes, threshold=threshold)
+        results["sweep"] = sweep
+        plot_threshold_sweep(sweep, out / "threshold_sweep.png")
+        results["wall_clock_s"]["sweep"] = time.perf_counter() - start
+    atomic_write_text(out / "results.json", json.dumps(results, indent=2, default=str))
+    return write_report(results, out / "REPORT.md")

@@ -1,0 +1,187 @@
+"""Collision predictor: labels, network, metrics, training and collection."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from monoavoid.safety.labels import collision_labels, episode_labels
+from monoavoid.safety.metrics import alarm_statistics, average_precision, natural_balance, paper_protocol, roc_auc
+from monoavoid.safety.network import CollisionNet
+from monoavoid.sim.actions import PaperAction, nearest_paper_action, paper_action_to_velocity, velocity_action
+
+
+def test_labels_mark_the_ten_steps_before_a_collision():
+    flags = np.zeros(15, bool)
+    flags[-1] = True
+    labels = collision_labels(flags)
+    assert labels.tolist() == [False] * 5 + [True] * 10
+
+
+def test_labels_of_an_episode_shorter_than_the_horizon():
+    assert collision_labels(np.array([0, 0, 0, 1], bool)).tolist() == [True] * 4
+    assert collision_labels(np.array([0, 0, 0], bool)).tolist() == [False] * 3  # no collision: all negative
+
+
+def test_labels_with_another_horizon_and_a_single_step():
+    assert collision_labels(np.array([0, 0, 0, 0, 1], bool), horizon=2).tolist() == [False, False, False, True, True]
+    assert collision_labels(np.array([1], bool)).tolist() == [True]
+
+
+def test_labels_never_cross_episode_boundaries():
+    collided = np.array([0, 0, 1, 0, 0, 0], bool)  # episode 7 collides at its last step; episode 8 completes
+    episode = np.array([7, 7, 7, 8, 8, 8])
+    assert episode_labels(collided, episode).tolist() == [True, True, True, False, False, False]
+
+
+def test_bad_label_input_is_named():
+    with pytest.raises(ValueError, match="horizon"):
+        collision_labels(np.zeros(3, bool), horizon=0)
+    with pytest.raises(ValueError, match="1-D"):
+        collision_labels(np.zeros((2, 3), bool))
+
+
+def test_network_follows_table_4_and_reads_the_action():
+    net = CollisionNet()
+    linears = [m for m in net.modules() if isinstance(m, torch.nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in linears] == [
+        (160, 256), (256, 256), (256, 128), (128, 32), (36, 32), (32, 32), (32, 32), (32, 2)]
+    torch.manual_seed(0)
+    x = torch.randn(5, 160)
+    logits = [net(x, torch.full((5,), a)) for a in range(4)]
+    assert logits[0].shape == (5, 2)
+    assert not torch.allclose(logits[0], logits[3])  # the one-hot action changes the output
+    p = net.collision_probability(x, torch.zeros(5, dtype=torch.long))
+    assert torch.all((p > 0) & (p < 1))
+
+
+def test_nearest_paper_action_inverts_the_paper_table():
+    for action in PaperAction:
+        assert nearest_paper_action(velocity_action(*paper_action_to_velocity(action))) == action
+    assert nearest_paper_action(velocity_action(2.0, 0.0)) == PaperAction.FORWARD
+
+
+def test_paper_protocol_of_a_perfect_and_of_a_blind_predictor():
+    labels = np.r_[np.ones(20, bool), np.zeros(200, bool)]
+    perfect = paper_protocol(labels.astype(float), labels, batches=500)
+    assert perfect["f1"] == 1.0 and perfect["recall"] == 1.0
+    assert perfect["tpr"] == pytest.approx(8 / 32) and perfect["tnr"] == pytest.approx(24 / 32)
+    blind = paper_protocol(np.zeros(len(labels)), labels, batches=500)
+    assert blind["recall"] == 0.0 and blind["fnr"] == pytest.approx(8 / 32)
+    with pytest.raises(ValueError, match="positive"):
+        paper_protocol(np.zeros(5), np.zeros(5, bool))
+
+
+def test_auroc_and_average_precision_against_hand_worked_values():
+    p = np.array([0.9, 0.8, 0.7, 0.6, 0.2])
+    y = np.array([1, 0, 1, 0, 0], bool)
+    # positive pairs ranked above negatives: 0.9 > all 3; 0.7 > 0.6, 0.2 -> 5 of 6
+    assert roc_auc(p, y) == pytest.approx(5 / 6)
+    # precision at the positives: 1/1, 2/3
+    assert average_precision(p, y) == pytest.approx((1 + 2 / 3) / 2)
+    assert natural_balance(p, y)["recall"] == 1.0
+
+
+def test_lead_time_and_false_alarms_by_hand():
+    # episode 0: alarm at steps 1 (false: far from the collision) and 6..8, collision at step 8
+    # episode 1: completes, one false alarm run
+    p = np.array([0, 0.9, 0, 0, 0, 0, 0.8, 0.9, 0.7, 0, 0.6, 0.6, 0])
+    collided = np.zeros(13, bool)
+    collided[8] = True
+    episode = np.array([0] * 9 + [1] * 4)
+    labels = episode_labels(collided, episode, horizon=3)  # steps 6, 7, 8 positive
+    stats = alarm_statistics(p, labels, collided, episode)
+    assert stats["lead_time_steps"] == [3]
+    assert stats["missed_collisions"] == 0
+    assert stats["false_alarms_per_episode"] == pytest.approx(1.0)  # one per episode
+    assert stats["episodes_with_false_alarm_rate"] == 1.0
+    # An alarm run that starts one step before the horizon and runs into it is an early warning, not a false one.
+    early = p.copy()
+    early[5] = 0.9
+    stats = alarm_statistics(early, labels, collided, episode)
+    assert stats["lead_time_steps"] == [4] and stats["false_alarms_per_episode"] == pytest.approx(1.0)
+
+
+def _synthetic_shards(folder, episodes=40, seed=0):
+    """Episodes whose last steps show a "car" (feature 0 high) before a collision; others never do."""
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    parts = []
+    for e in range(episodes):
+        n = int(rng.integers(20, 40))
+        features = rng.normal(0, 0.1, (n, 160)).astype(np.float32)
+        collided = np.zeros(n, bool)
+        if e % 2 == 0:
+            collided[-1] = True
+            features[-10:, 0] += 1.5
+        parts.append({"features": features, "actions": np.ones(n, np.int8), "collided": collided,
+                      "episode": np.full(n, 100 + e, np.int64), "step": np.arange(n, dtype=np.int32),
+                      "outcome": np.array(["collision" if e % 2 == 0 else "completed"])})
+    for i in range(0, episodes, 10):
+        chunk = parts[i:i + 10]
+        np.savez(folder / f"shard_{i // 10:05d}.npz", **{k: np.concatenate([c[k] for c in chunk]) for k in chunk[0]})
+
+
+def test_training_learns_a_separable_signal_and_resumes(tmp_path):
+    from monoavoid.safety.collection import load_collision_data
+    from monoavoid.safety.evaluation import evaluate_collision, load_net
+    from monoavoid.safety.training import TrainCollisionConfig, split_by_episode, train_collision
+
+    _synthetic_shards(tmp_path / "data")
+    data = load_collision_data(tmp_path / "data")
+    assert data.episodes == 40 and data.labels.sum() == 20 * 10
+    train, val = split_by_episode(data, 0.25, 0)
+    assert not set(data.episode[train]) & set(data.episode[val])  # split by episode, never by frame
+    config = TrainCollisionConfig(data=(str(tmp_path / "data"),), out_dir=str(tmp_path / "run"), batches=300,
+                                  eval_every=150, val_fraction=0.25)
+    first = train_collision(TrainCollisionConfig(**{**config.__dict__, "batches": 150}))
+    assert first["batches"] == 150
+    summary = train_collision(config)  # resumes from batch 150
+    assert summary["batches"] == 300 and [h["batches"] for h in summary["history"]] == [150, 300]
+    figures, _ = evaluate_collision(load_net(tmp_path / "run" / "best.safetensors"), data, batches=200)
+    assert figures["recall"] > 0.9 and figures["natural"]["auroc"] > 0.95
+
+
+def test_training_without_positives_says_what_to_do(tmp_path):
+    from monoavoid.safety.training import TrainCollisionConfig, train_collision
+
+    folder = tmp_path / "data"
+    folder.mkdir()
+    np.savez(folder / "shard_00000.npz", features=np.zeros((5, 160), np.float32), actions=np.ones(5, np.int8),
+             collided=np.zeros(5, bool), episode=np.full(5, 1), step=np.arange(5), outcome=np.array(["completed"]))
+    with pytest.raises(ValueError, match="collect more episodes"):
+        train_collision(TrainCollisionConfig(data=(str(folder),), out_dir=str(tmp_path / "run")))
+    with pytest.raises(FileNotFoundError, match="collect-collision"):
+        train_collision(TrainCollisionConfig(data=(str(tmp_path / "empty"),), out_dir=str(tmp_path / "run")))
+
+
+def test_collection_resumes_and_refuses_other_settings(tmp_path):
+    from monoavoid.safety.collection import CollectCollisionConfig, collect_collision, load_collision_data
+
+    config = CollectCollisionConfig(pilot="straight", episodes=2, seed=0, out_dir=str(tmp_path), depth="true",
+                                    workers=1, episodes_per_shard=1)
+    sizes = collect_collision(config)
+    assert sizes["episodes"] == 2 and sizes["collisions"] >= 1
+    first = load_collision_data(tmp_path)
+    assert first.features.shape[1] == 160 and set(first.actions.tolist()) == {1}  # straight = FORWARD
+    (tmp_path / "shard_00001.npz").unlink()  # as if killed before the second shard landed
+    (tmp_path / "shard_00000.npz").touch()  # the kept shard is not rewritten
+    mtime = (tmp_path / "shard_00000.npz").stat().st_mtime_ns
+    collect_collision(config)
+    again = load_collision_data(tmp_path)
+    assert (tmp_path / "shard_00000.npz").stat().st_mtime_ns == mtime
+    np.testing.assert_array_equal(first.features, again.features)
+    np.testing.assert_array_equal(first.labels, again.labels)
+    with pytest.raises(ValueError, match="pilot"):
+        collect_collision(CollectCollisionConfig(**{**config.__dict__, "pilot": "rl"}))
+
+
+def test_folders_loaded_together_keep_their_episodes_apart(tmp_path):
+    from monoavoid.safety.collection import load_collision_data
+
+    _synthetic_shards(tmp_path / "a", episodes=10)
+    _synthetic_shards(tmp_path / "b", episodes=10, seed=1)  # the same course seeds 100..109
+    both = load_collision_data(tmp_path / "a", tmp_path / "b")
+    assert both.episodes == 20
+    assert both.labels.sum() == load_collision_data(tmp_path / "a").labels.sum() * 2

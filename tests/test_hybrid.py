@@ -1,0 +1,88 @@
+"""The hybrid switch: who flies each step, what the predictor is asked, and the systems that use it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from monoavoid.system.hybrid import HybridPilot
+
+
+class Nominal:
+    def __init__(self):
+        self.action = np.array([0.75, 0.0, 0.0], np.float32)
+
+    def reset(self, seed=None):
+        pass
+
+    def act(self, obs):
+        return self.action
+
+
+class ScriptedPredictor:
+    def __init__(self, probabilities):
+        self.probabilities = list(probabilities)
+        self.asked = []
+
+    def probability(self, obs, action):
+        self.asked.append(np.array(action))
+        return self.probabilities.pop(0)
+
+
+class TwoStepContingency:
+    """Flies two steps, then hands back."""
+
+    def __init__(self):
+        self.starts = 0
+        self.steps = 0
+        self.finished = False
+
+    def start(self, obs):
+        self.starts += 1
+        self.steps = 0
+        self.finished = False
+
+    def act(self, obs):
+        self.steps += 1
+        self.finished = self.steps >= 2
+        return np.array([-0.1, 0.0, 0.0], np.float32)
+
+
+def test_the_contingency_flies_from_the_alarm_until_it_finishes():
+    predictor = ScriptedPredictor([0.1, 0.7, 0.2, 0.4])
+    contingency = TwoStepContingency()
+    pilot = HybridPilot(Nominal(), predictor, contingency, threshold=0.5)
+    actions = [pilot.act({}) for _ in range(5)]
+    assert pilot.log.controller == ["nominal", "contingency", "contingency", "nominal", "nominal"]
+    assert pilot.log.activations == 1 and contingency.starts == 1
+    assert np.allclose(actions[1], [-0.1, 0, 0]) and np.allclose(actions[3], [0.75, 0, 0])
+    # Asked on steps 0, 1, 3, 4 (not while the contingency flies), always with the nominal pilot's intended action.
+    assert len(predictor.asked) == 4 and all(np.allclose(a, [0.75, 0, 0]) for a in predictor.asked)
+    assert pilot.log.probability[0] == pytest.approx(0.1) and np.isnan(pilot.log.probability[2])
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_a_non_finite_prediction_counts_as_danger(bad):
+    pilot = HybridPilot(Nominal(), ScriptedPredictor([bad]), TwoStepContingency())
+    pilot.act({})
+    assert pilot.log.controller == ["contingency"]
+
+
+def test_threshold_is_checked_and_strict():
+    with pytest.raises(ValueError, match="threshold"):
+        HybridPilot(Nominal(), ScriptedPredictor([]), TwoStepContingency(), threshold=1.5)
+    pilot = HybridPilot(Nominal(), ScriptedPredictor([0.5]), TwoStepContingency(), threshold=0.5)
+    pilot.act({})
+    assert pilot.log.controller == ["nominal"]  # "above the threshold" starts it; equal does not
+
+
+def test_every_table_6_system_builds_from_the_shipped_weights():
+    from monoavoid.safety.predictor import LearnedPredictor
+    from monoavoid.sim.config import EnvConfig
+    from monoavoid.system.systems import SystemConfig, build_pilot
+
+    for system in ("hybrid-expert", "hybrid-astar", "expert-only"):
+        pilot = build_pilot(SystemConfig(system=system, depth="estimated"), EnvConfig())
+        assert isinstance(pilot.predictor, LearnedPredictor)
+    with pytest.raises(ValueError, match="trigger"):
+        SystemConfig(system="hybrid-expert", trigger="psychic")

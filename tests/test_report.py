@@ -1,0 +1,42 @@
+"""REPORT.md and the threshold-sweep plot from (synthetic) results, and the reproduce command's input checks."""
+
+from __future__ import annotations
+
+import pytest
+
+from monoavoid.system.report import plot_threshold_sweep, write_report
+from monoavoid.system.reproduce import ReproduceConfig
+
+
+def _summary(completion, episodes=10):
+    return {"episodes": episodes, "completion_rate": completion, "collision_rate": 1 - completion,
+            "contingency_collision_rate": 0.5, "out_of_bounds_rate": 0.0, "timeout_rate": 0.0,
+            "contingency_activation_rate": 0.6, "episode_length_mean": 400.0, "episode_length_se": 2.0,
+            "wall_clock_s": 60.0, "workers": 2}
+
+
+def test_report_puts_ours_beside_the_paper(tmp_path):
+    collision = {"accuracy": 0.9, "precision": 0.8, "recall": 0.95, "f1": 0.87, "cross_entropy": 0.2, "tpr": 0.24,
+                 "tnr": 0.7, "fpr": 0.05, "fnr": 0.01,
+                 "natural": {"frames": 100, "positive_frames": 5, "precision": 0.3, "recall": 0.9, "f1": 0.45,
+                             "auroc": 0.97, "average_precision": 0.6},
+                 "alarms": {"false_alarms_per_episode": 0.4, "missed_collisions": 1, "collision_episodes": 5}}
+    sweep = {"0.3": _summary(0.97), "0.5": _summary(0.95), "0.7": _summary(0.9)}
+    results = {"machine": {"cpu": "test cpu", "cores": 2, "python": "3", "torch": "2", "mujoco": "4", "gl": "egl"},
+               "git_revision": "abc", "config": {"retrain": False, "seed": 10000},
+               "policy": {"20 estimated": _summary(0.8), "30 estimated": _summary(0.85), "40 estimated": _summary(0.9),
+                          "20 true": _summary(0.95), "training": {}},
+               "collision": {"rl": collision, "straight": collision},
+               "systems": {s: _summary(0.9) for s in ("hybrid-astar", "hybrid-expert", "rl", "expert-only")},
+               "sweep": sweep, "wall_clock_s": {"systems/rl": 120.0}}
+    plot_threshold_sweep(sweep, tmp_path / "threshold_sweep.png")
+    assert (tmp_path / "threshold_sweep.png").stat().st_size > 10_000
+    text = write_report(results, tmp_path / "REPORT.md").read_text()
+    assert "| 40 | estimated | 10 | 10.0 % | 0.0 % | 0.0 % | 90.0 % | 400.0 +- 2.0 | 59.7 % | 321.4 +- 3.6 |" in text
+    assert "| f1 | 0.963 | 0.870 | 0.870 |" in text
+    assert "94.9 %" in text and "threshold_sweep.png" in text and "test cpu" in text
+
+
+def test_reproduce_rejects_unknown_parts():
+    with pytest.raises(ValueError, match="unknown parts"):
+        ReproduceConfig(parts=("depth", "everything"))

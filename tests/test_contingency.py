@@ -191,3 +191,21 @@ def test_improved_expert_hands_back_at_once_on_a_false_alarm():
     expert.start(obs_for(clear))
     expert.act(obs_for(clear))
     assert expert.finished
+
+
+def test_improved_expert_never_sidesteps_into_a_car_at_its_corner_and_squeezes_past():
+    """The hybrid's failure it fixes: the RL pilot in the lane between a parked car and the right boundary,
+    an alarm at the car's rear corner, and (before) a sidestep left into the car."""
+    from monoavoid.contingency.expert import Phase, nearest_free_side
+
+    # The car's corner 1 m ahead, filling the left half of the view down to the drone's own line.
+    cols = [c for c in range(16) if GEOMETRY.tan_edges[c] * 1.0 > -0.3]
+    depth = depth_map(cols, distance=1.0)
+    y = -4.6  # beyond the 4.5 m sidestep limit: no room to the right
+    assert nearest_free_side(depth, y, GEOMETRY, 0.65, 4.5) == 0  # no side is safe (left is the car itself)
+    expert = ImprovedExpert()
+    expert.start(obs_for(depth, y=y))
+    action = expert.act(obs_for(depth, y=y))
+    assert expert.phase is Phase.PASSING or expert.finished  # on its own line, never a sidestep
+    assert expert.side == 0
+    assert not expert.finished or np.allclose(action[1], 0)

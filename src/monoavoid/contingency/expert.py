@@ -119,8 +119,18 @@ def nearest_free_side(depth: np.ndarray, y_m: float, geometry: CameraGeometry, h
     here = int(np.clip(np.searchsorted(grid, y_m), 0, len(grid) - 1))
     if not blocked[here]:
         return 0
+    # An obstacle beside the drone whose span covers the drone itself (the drone is at its corner): never move
+    # towards the side it lies on; that side is where it is (measured: the RL pilot in the 0.8 m lane between a
+    # parked car and the boundary, an alarm at the car's rear corner, and a sidestep into the car).
+    toward_wall = 0
+    if wall[here]:
+        beside = np.flatnonzero(near & (d < beside_m))
+        centre = np.mean([y_m + d[i] * 0.5 * (geometry.tan_edges[i] + geometry.tan_edges[i + 1]) for i in beside])
+        toward_wall = 1 if centre > y_m else -1
     moves = {}
     for side, step in ((1, 1), (-1, -1)):
+        if side == toward_wall:
+            continue
         i = here
         while 0 <= i < len(grid) and blocked[i]:
             if wall[i] and not wall[here]:
@@ -131,6 +141,18 @@ def nearest_free_side(depth: np.ndarray, y_m: float, geometry: CameraGeometry, h
     if not moves:
         return 0
     return min(moves, key=moves.get)
+
+
+def _obstacle_beside(depth: np.ndarray, y_m: float, geometry: CameraGeometry, half_width_m: float,
+                     beside_m: float = 2.5) -> bool:
+    """A middle-row cell nearer than `beside_m` whose lateral span, grown by the corridor, covers the drone."""
+    d = middle_row_depth(depth)
+    for i in np.flatnonzero(d < beside_m):
+        lo = y_m + d[i] * geometry.tan_edges[i + 1] - half_width_m
+        hi = y_m + d[i] * geometry.tan_edges[i] + half_width_m
+        if lo < y_m < hi:
+            return True
+    return False
 
 
 class ImprovedExpert(PaperExpert):
@@ -165,6 +187,15 @@ class ImprovedExpert(PaperExpert):
         if side == 0 and not corridor_blocked(depth, self.geometry, self.corridor_half_width_m, OBSTACLE_RANGE_M):
             self.side = 0
             self.phase = Phase.DONE  # a false alarm: nothing in the corridor once stopped
+            return
+        if side == 0 and _obstacle_beside(depth, y, self.geometry, self.corridor_half_width_m):
+            # No free side and an obstacle right beside: sidestepping either way meets it or the boundary.
+            # Squeeze past on the current line; PASSING stops at once if anything comes within 2 m ahead.
+            self.side = 0
+            self.clear_at_y = y
+            d = middle_row_depth(depth)
+            self.obstacle_ahead_m = float(d.min())
+            self.phase = Phase.PASSING
             return
         self.side = side if side != 0 else choose_side(depth, y)
         self.phase = Phase.SIDESTEP
@@ -206,7 +237,10 @@ class ImprovedExpert(PaperExpert):
             ):
                 self.phase = Phase.DONE
             else:
-                return fly_world(3.0, 0.0, yaw, yaw_rate=-yaw)
+                # Hold the passing line (kept 0.4 m inside the track: velocity lag drifts a drone on the edge out).
+                limit = self.config.course.track_half_width_m - 0.4
+                line = float(np.clip(self.clear_at_y + self.side * self.clear_margin_m, -limit, limit))
+                return fly_world(3.0, float(np.clip(1.5 * (line - y), -0.5, 0.5)), yaw, yaw_rate=-yaw)
         return hold_still()
 
 

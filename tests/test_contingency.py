@@ -185,11 +185,22 @@ def test_improved_side_choice_takes_the_shorter_way_and_never_crosses_an_obstacl
     assert nearest_free_side(depth, 0.0, GEOMETRY, 0.65, 4.5) == 1
 
 
-def test_improved_expert_hands_back_at_once_on_a_false_alarm():
-    expert = ImprovedExpert()
+def test_improved_expert_on_a_false_alarm_flies_on_or_hands_back_at_once():
+    from monoavoid.contingency.expert import Phase
+
     clear = depth_map([])
+    expert = ImprovedExpert(pass_on_false_alarm=False)
     expert.start(obs_for(clear))
     expert.act(obs_for(clear))
+    assert expert.finished
+    expert = ImprovedExpert()  # default: fly forward on its line for pass_distance_m, then hand back
+    expert.start(obs_for(clear))
+    action = expert.act(obs_for(clear))
+    assert expert.phase is Phase.PASSING and action[0] > 0 and expert.side == 0
+    for _ in range(30):  # 6 m at 3 m/s
+        if expert.finished:
+            break
+        expert.act(obs_for(clear, vx=3.0))
     assert expert.finished
 
 
@@ -209,3 +220,23 @@ def test_improved_expert_never_sidesteps_into_a_car_at_its_corner_and_squeezes_p
     assert expert.phase is Phase.PASSING or expert.finished  # on its own line, never a sidestep
     assert expert.side == 0
     assert not expert.finished or np.allclose(action[1], 0)
+
+
+def test_improved_expert_breaks_a_deadlock_by_sidestepping_towards_the_middle():
+    from monoavoid.contingency.expert import DEADLOCK_ACTIVATIONS, Phase
+
+    clear = depth_map([])
+    expert = ImprovedExpert(pass_on_false_alarm=False)  # each activation ends at once: the turn-taking loop
+    expert.reset()
+    for _ in range(DEADLOCK_ACTIVATIONS):
+        expert.start(obs_for(clear, y=-4.6))
+        expert.act(obs_for(clear, y=-4.6))
+        assert expert.finished
+    expert.start(obs_for(clear, y=-4.6))
+    action = expert.act(obs_for(clear, y=-4.6))
+    # Towards the middle (left, +y), away from the right boundary; its corridor is clear, so it goes on to clearing.
+    assert expert.side == 1 and expert.phase in (Phase.SIDESTEP, Phase.CLEARING) and action[1] > 0
+    expert.reset()
+    expert.start(obs_for(clear, y=-4.6))
+    expert.act(obs_for(clear, y=-4.6))
+    assert expert.finished  # a new episode starts with no deadlock count

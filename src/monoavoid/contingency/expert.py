@@ -155,6 +155,10 @@ def _obstacle_beside(depth: np.ndarray, y_m: float, geometry: CameraGeometry, ha
     return False
 
 
+SHORT_ACTIVATION_STEPS = 3
+DEADLOCK_ACTIVATIONS = 3
+
+
 class ImprovedExpert(PaperExpert):
     """Sidesteps until the forward corridor is clear (+ margin), passes the obstacle, then hands back.
 
@@ -165,15 +169,26 @@ class ImprovedExpert(PaperExpert):
     name = "improved"
 
     def __init__(self, config: EnvConfig | None = None, depth_key: str = "depth", corridor_half_width_m: float = 0.65,
-                 clear_margin_m: float = 0.35, pass_distance_m: float = 6.0, **kwargs) -> None:
+                 clear_margin_m: float = 0.35, pass_distance_m: float = 6.0, pass_on_false_alarm: bool = True,
+                 **kwargs) -> None:
         super().__init__(config, depth_key, **kwargs)
+        self.pass_on_false_alarm = pass_on_false_alarm
+        self.short_activations = 0
         self.geometry = CameraGeometry.from_config(self.config)
         self.corridor_half_width_m = corridor_half_width_m
         self.clear_margin_m = clear_margin_m
         self.pass_distance_m = pass_distance_m
         self.turned = False
 
+    def reset(self) -> None:
+        """A new episode: forget the deadlock count."""
+        self.short_activations = 0
+
     def start(self, obs: dict[str, np.ndarray]) -> None:
+        # Count activations in a row that ended within a few steps: the nominal pilot and this option taking
+        # turns in front of an obstacle that neither passes (measured: 1000+ activations, then a timeout).
+        if self.steps > 0 and self.phase is Phase.DONE:
+            self.short_activations = self.short_activations + 1 if self.steps <= SHORT_ACTIVATION_STEPS else 0
         super().start(obs)
         self.turned = False
         self.clear_at_y = 0.0
@@ -183,18 +198,29 @@ class ImprovedExpert(PaperExpert):
     def _decide(self, obs: dict[str, np.ndarray]) -> None:
         depth = obs[self.depth_key]
         y = float(obs["kinematics"][0])
+        if self.short_activations >= DEADLOCK_ACTIVATIONS:
+            # Deadlock: sidestep towards the middle of the track (away from the nearer boundary, where the
+            # drone has room) until the corridor is clear, then pass.
+            self.short_activations = 0
+            self.side = 1 if y <= 0 else -1
+            self.phase = Phase.SIDESTEP
+            return
         side = nearest_free_side(depth, y, self.geometry, self.corridor_half_width_m, self.target_abs_y)
-        if side == 0 and not corridor_blocked(depth, self.geometry, self.corridor_half_width_m, OBSTACLE_RANGE_M):
+        clear = side == 0 and not corridor_blocked(depth, self.geometry, self.corridor_half_width_m, OBSTACLE_RANGE_M)
+        if clear and not self.pass_on_false_alarm:
             self.side = 0
             self.phase = Phase.DONE  # a false alarm: nothing in the corridor once stopped
             return
-        if side == 0 and _obstacle_beside(depth, y, self.geometry, self.corridor_half_width_m):
-            # No free side and an obstacle right beside: sidestepping either way meets it or the boundary.
-            # Squeeze past on the current line; PASSING stops at once if anything comes within 2 m ahead.
+        if clear or (side == 0 and _obstacle_beside(depth, y, self.geometry, self.corridor_half_width_m)):
+            # Corridor clear although the predictor fired, or no free side with an obstacle right beside
+            # (sidestepping either way meets it or the boundary): fly forward on the current line past what
+            # is near. Handing straight back to the nominal pilot, whose intended action the predictor judged
+            # dangerous, made the two take turns (stop, one step, alarm, stop: measured, 1000+ activations and
+            # a timeout). PASSING stops at once if anything comes within 2 m ahead.
             self.side = 0
             self.clear_at_y = y
             d = middle_row_depth(depth)
-            self.obstacle_ahead_m = float(d.min())
+            self.obstacle_ahead_m = float(d.min()) if d.min() < OBSTACLE_RANGE_M else 0.0
             self.phase = Phase.PASSING
             return
         self.side = side if side != 0 else choose_side(depth, y)

@@ -42,6 +42,8 @@ class HybridPilot:
 
     def reset(self, seed: int | None = None) -> None:
         self.nominal.reset(seed)
+        if hasattr(self.contingency, "reset"):
+            self.contingency.reset()  # options that keep state across activations start each episode afresh
         self.log = StepLog()
         self.in_contingency = False
         self._contingency_steps = 0

@@ -100,6 +100,11 @@ def _maybe_crash_for_test(seed: int) -> None:
 
 
 def _worker(config: SystemConfig, tasks: mp.Queue, results: mp.Queue) -> None:
+    import torch
+
+    # One thread per worker: W workers with torch's default of one thread per core oversubscribe the cores
+    # (measured: true-depth rl episodes, which load no depth CNN to set it, ran 8x slower with 2 workers).
+    torch.set_num_threads(1)
     env = build_env(config)
     pilot = build_pilot(config, env.unwrapped.config)
     while True:

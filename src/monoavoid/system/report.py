@@ -94,6 +94,7 @@ def write_report(results: dict, path: Path) -> Path:
     if "systems" in results:
         lines += ["## Table 6: the systems", "", "| | " + " | ".join(results["systems"]) + " |",
                   "|---|" + "---|" * len(results["systems"])]
+        lines.append("| episodes | " + " | ".join(f"{s['episodes']} (paper 1000)" for s in results["systems"].values()) + " |")
         rows = [("collision", "collision_rate", 0), ("contingency collision", "contingency_collision_rate", 1),
                 ("out of bounds", "out_of_bounds_rate", 2), ("timeout", "timeout_rate", 3), ("completion", "completion_rate", 4)]
         for title, key, i in rows:
@@ -114,7 +115,8 @@ def write_report(results: dict, path: Path) -> Path:
             lines.append(f"| {t} | {_pct(s['completion_rate'])} | {_pct(s['collision_rate'])} | "
                          f"{_pct(s['contingency_activation_rate'])} | {_length(s)} |")
         lines += ["", "![sweep](threshold_sweep.png)", ""]
-    lines += ["## Wall-clock", "", "| part | minutes |", "|---|---|"]
+    lines += ["## Wall-clock of this run", "", "Parts found already written (JSON) cost nothing here; each evaluation's own "
+              "wall-clock is in its table.", "", "| part | minutes |", "|---|---|"]
     lines += [f"| {k} | {v / 60:.1f} |" for k, v in results["wall_clock_s"].items()]
     atomic_write_text(path, "\n".join(lines) + "\n")
     return path

@@ -96,6 +96,7 @@ def _maybe_crash_for_test(seed: int) -> None:
         crash_seed, marker = spec.split(":", 1)
         if int(crash_seed) == seed and not os.path.exists(marker):
             Path(marker).write_text("crashed")
+            time.sleep(0.5)  # mid-episode, as a real crash: the "started" message has long left the queue's feeder
             os._exit(3)
 
 
@@ -107,8 +108,14 @@ def _worker(config: SystemConfig, tasks: mp.Queue, results: mp.Queue) -> None:
     torch.set_num_threads(1)
     env = build_env(config)
     pilot = build_pilot(config, env.unwrapped.config)
+    parent = mp.parent_process()
     while True:
-        seed = tasks.get()
+        try:
+            seed = tasks.get(timeout=5)
+        except queue.Empty:
+            if parent is not None and not parent.is_alive():
+                break  # the evaluation was killed: do not linger as an orphan
+            continue
         if seed is None:
             break
         results.put({"started": seed, "pid": os.getpid()})  # so the parent knows what a dead worker was flying

@@ -88,17 +88,13 @@ def retrain_all(config: ReproduceConfig, progress: Callable[[str], None]) -> dic
     train_policy(TrainPolicyConfig(depth="true", penalty_schedule="20:50000", out_dir=str(runs / "policy_true"),
                                    eval_episodes=10), progress)
     weights["policy_true_l20"] = str(export_policy(runs / "policy_true", 0, runs / "weights" / "policy_true_l20.safetensors"))
-    for pilot, episodes in (("rl", 500), ("straight", 1000)):
+    for pilot, batches in (("rl", 6000), ("straight", 8000)):  # as the shipped predictors were made
         progress(f"retrain: collision data and predictor, {pilot} pilot")
         data = str(runs / f"data_collision_{pilot}")
-        collect_collision(CollectCollisionConfig(pilot=pilot, episodes=episodes, seed=0, out_dir=data,
+        collect_collision(CollectCollisionConfig(pilot=pilot, episodes=1000, seed=0, out_dir=data,
                                                  policy_weights=weights["policy"], depth_weights=weights["depth"]))
-        sources = (data, str(runs / "data_collision_straight")) if pilot == "rl" else (data,)
-        if pilot == "rl":
-            collect_collision(CollectCollisionConfig(pilot="straight", episodes=1000, seed=0, out_dir=sources[1],
-                                                     depth_weights=weights["depth"]))
         run = runs / f"collision_{pilot}"
-        train_collision(TrainCollisionConfig(data=sources, out_dir=str(run)), progress)
+        train_collision(TrainCollisionConfig(data=(data,), out_dir=str(run), batches=batches), progress)
         weights[f"collision_{pilot}"] = str(export_collision_weights(run, runs / "weights" / f"collision_{pilot}.safetensors"))
     return weights
 

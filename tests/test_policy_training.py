@@ -37,3 +37,30 @@ def test_steps_budget_stops_mid_stage_and_resumes_there(tmp_path):
     assert first["env_steps"] == 40 and first["stage"] == 0
     rest = train_policy(TrainPolicyConfig(**{**config.__dict__, "max_steps": None}))
     assert rest["env_steps"] == 100 and rest["stage"] == 2
+
+
+def test_a_stage_keeps_the_most_completing_then_the_shortest_evaluation():
+    from monoavoid.policy.training import NO_SCORE, selection_score
+
+    def ev(completion, length):
+        return {"completion_rate": completion, "episode_length_mean": length}
+
+    ranked = sorted([ev(0.9, 350.0), ev(0.95, 360.0), ev(0.9, 341.0), ev(0.0, None)], key=selection_score, reverse=True)
+    assert [(e["completion_rate"], e["episode_length_mean"]) for e in ranked] == [(0.95, 360.0), (0.9, 341.0), (0.9, 350.0), (0.0, None)]
+    assert selection_score(ev(0.0, None)) > NO_SCORE  # any evaluation beats none
+
+
+def test_training_can_start_from_given_weights(tmp_path):
+    import torch
+
+    from monoavoid.policy.network import RainbowNet
+    from monoavoid.weights_io import load_tensors, save_tensors
+
+    torch.manual_seed(5)
+    start = RainbowNet()
+    save_tensors(tmp_path / "start.safetensors", start.state_dict())
+    config = TrainPolicyConfig(penalty_schedule="40:30", out_dir=str(tmp_path / "ft"), envs=1, learning_starts=1000,
+                               eval_every=30, eval_episodes=1, init_weights=str(tmp_path / "start.safetensors"))
+    train_policy(config)  # no update happens before learning_starts: the stage's best is the starting network
+    best, _ = load_tensors(tmp_path / "ft" / "best_stage0.safetensors", "test")
+    assert all(torch.equal(best[k], v) for k, v in start.state_dict().items() if "eps" not in k)

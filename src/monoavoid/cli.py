@@ -130,7 +130,7 @@ def _train_policy(args: argparse.Namespace) -> int:
 
     config = TrainPolicyConfig(depth=args.depth, penalty_schedule=args.penalty_schedule, out_dir=args.out, envs=args.envs,
                                seed=args.seed, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                               max_steps=args.steps)
+                               max_steps=args.steps, init_weights=args.init_weights)
     summary = train_policy(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps")}, indent=2))
     return 0
@@ -155,12 +155,23 @@ def _collect_collision(args: argparse.Namespace) -> int:
     return 0
 
 
+def _history(text: str) -> tuple[int, ...]:
+    """"10,20" -> (10, 20); "" or "none" -> () (the paper's single-frame network)."""
+    if text.strip().lower() in ("", "none"):
+        return ()
+    try:
+        return tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise SystemExit(f"--history: expected steps before the current frame, comma-separated (e.g. 10,20) "
+                         f"or 'none', got {text!r}") from None
+
+
 def _train_collision(args: argparse.Namespace) -> int:
     from monoavoid.safety.training import TrainCollisionConfig, export_collision_weights, train_collision
 
     config = TrainCollisionConfig(data=tuple(args.data), train_only=tuple(args.train_only or ()), out_dir=args.out,
-                                  batches=args.batches, lr=args.lr,
-                                  seed=args.seed, eval_every=args.eval_every)
+                                  batches=args.batches, lr=args.lr, seed=args.seed, eval_every=args.eval_every,
+                                  history=_history(args.history))
     summary = train_collision(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("data", "best_ap", "best_batches", "wall_s")}, indent=2))
     if args.export:
@@ -330,6 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
     policy.add_argument("--steps", type=int, help="stop after this many env steps in all (rerun to resume); default: the schedule")
     policy.add_argument("--eval-every", type=int, default=10_000)
     policy.add_argument("--eval-episodes", type=int, default=20)
+    policy.add_argument("--init-weights", help="start from these policy weights (fine-tune, e.g. a shipped policy) instead of from scratch")
     policy.set_defaults(func=_train_policy)
 
     export_p = sub.add_parser("export-policy", help="copy a stage's best Rainbow policy (+ sidecar) to the shipped place")
@@ -379,6 +391,8 @@ def build_parser() -> argparse.ArgumentParser:
     train_c.add_argument("--lr", type=float, default=1e-3)
     train_c.add_argument("--seed", type=int, default=0)
     train_c.add_argument("--eval-every", type=int, default=1_000)
+    train_c.add_argument("--history", default="none",
+                         help="earlier frames to read too, in steps back (e.g. 10,20); 'none': the paper's single-frame net")
     train_c.add_argument("--export", help="also copy the best weights (+ sidecar) here, e.g. src/monoavoid/weights/collision_rl.safetensors")
     train_c.set_defaults(func=_train_collision)
 

@@ -68,6 +68,9 @@ class TrainPolicyConfig:
     """Save the replay buffer beside each checkpoint (~1.3 kB per transition), so a resumed run samples as before."""
     max_steps: int | None = None
     """Stop (with a checkpoint to resume from) once this many env steps are done in all; None: the whole schedule."""
+    init_weights: str | None = None
+    """Start the first stage from these policy weights (e.g. a shipped policy, to fine-tune it) instead of from
+    scratch; ignored when resuming from a checkpoint."""
     rainbow: RainbowConfig = RainbowConfig()
 
     def __post_init__(self) -> None:
@@ -160,6 +163,16 @@ def greedy_evaluation(agent: RainbowAgent, config: TrainPolicyConfig, penalty: f
             "episode_length_mean": float(np.mean(completed)) if completed else None}
 
 
+NO_SCORE = (-1.0, -1e9)  # below any evaluation (finite: checkpoint metadata is JSON)
+
+
+def selection_score(evaluation: dict) -> tuple[float, float]:
+    """How greedy evaluations rank for keeping a stage's best: highest completion, then the shortest mean
+    completed episode (the Table 3 bar asks for both)."""
+    length = evaluation["episode_length_mean"]
+    return evaluation["completion_rate"], -length if length is not None else NO_SCORE[1]
+
+
 def _outcome(infos: dict, i: int) -> str:
     final = infos.get("final_info")
     if isinstance(final, dict) and "outcome" in final:
@@ -176,7 +189,7 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
     stages = parse_schedule(config.penalty_schedule)
     agent = RainbowAgent(config.rainbow)
     state = {"stage": 0, "stage_steps": 0, "env_steps": 0, "updates": 0, "episodes": 0, "wall_s": 0.0,
-             "best_completion": -1.0, "first_80_steps": None, "evaluations": []}
+             "best_score": list(NO_SCORE), "first_80_steps": None, "evaluations": []}
     checkpoint = out / "checkpoint.safetensors"
     if checkpoint.exists():
         tensors, meta = load_tensors(checkpoint, f"monoavoid train-policy --out {out}")
@@ -184,7 +197,13 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         agent.target.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("target.")})
         restore_optimizer(agent.optimizer, tensors, meta["optimizer"])
         state = meta["state"]
+        state.setdefault("best_score", [state.pop("best_completion", -1.0), NO_SCORE[1]])  # checkpoints before selection_score
         log.info("resumed at %d env steps (stage %d)", state["env_steps"], state["stage"])
+    elif config.init_weights:
+        weights, _ = load_tensors(config.init_weights, "a policy .safetensors, e.g. src/monoavoid/weights/policy.safetensors")
+        agent.online.load_state_dict(weights)
+        agent.target.load_state_dict(weights)
+        log.info("starting from %s", config.init_weights)
     source = _DepthSource(config.depth, config.depth_weights)
     replay = PrioritizedReplay(config.replay_capacity, 160, config.rainbow.priority_alpha, seed=config.seed)
     replay_path = out / "replay.npz"
@@ -268,8 +287,8 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
                     writer.add_scalar("eval/completion_rate", evaluation["completion_rate"], state["env_steps"])
                     if evaluation["completion_rate"] >= 0.8 and state["first_80_steps"] is None:
                         state["first_80_steps"] = state["env_steps"]
-                    if evaluation["completion_rate"] > state["best_completion"]:
-                        state["best_completion"] = evaluation["completion_rate"]
+                    if selection_score(evaluation) > tuple(state["best_score"]):
+                        state["best_score"] = list(selection_score(evaluation))
                         save_tensors(out / f"best_stage{state['stage']}.safetensors", agent.online.state_dict(),
                                      {"config": asdict(config), "evaluation": evaluation, "penalty": penalty})
                     message = (f"{state['env_steps']} steps, stage {state['stage']} (lambda {penalty:g}): greedy completion "
@@ -295,7 +314,7 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
             agent.target.load_state_dict(weights)
         state["stage"] += 1
         state["stage_steps"] = 0
-        state["best_completion"] = -1.0  # each stage keeps its own best
+        state["best_score"] = list(NO_SCORE)  # each stage keeps its own best
         save(checkpoint)
     writer.close()
     summary = {"config": asdict(config), **{k: state[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps", "stage")},
@@ -319,8 +338,8 @@ def export_policy(run_dir: str | Path, stage: int, dest: str | Path, evaluation:
     sidecar = {
         "config": config, "depth": config["depth"], "penalty": best["penalty"], "stage": stage,
         "selected_at_env_steps": best["evaluation"]["env_steps"],
-        "selection": f"greedy evaluation with the highest completion on {config['eval_episodes']} held-out seeds "
-                     f"({EVAL_SEED:,}+) within stage {stage}",
+        "selection": f"greedy evaluation with the highest completion (then the shortest mean completed length) on "
+                     f"{config['eval_episodes']} held-out seeds ({EVAL_SEED:,}+) within stage {stage}",
         "selection_evaluation": best["evaluation"], "training_evaluations": state["evaluations"],
         "training_env_steps_run": state["env_steps"], "training_wall_clock_s": state["wall_s"],
         "first_80_steps": state.get("first_80_steps"),

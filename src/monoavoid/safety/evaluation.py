@@ -14,23 +14,19 @@ import numpy as np
 from monoavoid.safety.collection import CollisionData
 from monoavoid.safety.metrics import alarm_statistics, natural_balance, paper_protocol, reliability
 from monoavoid.safety.network import CollisionNet
-from monoavoid.safety.training import predict
-from monoavoid.weights_io import load_tensors
+from monoavoid.safety.training import network_inputs, predict
 
 
 def load_net(weights: str | Path) -> CollisionNet:
-    from monoavoid.safety.predictor import TRAIN_COMMAND
+    from monoavoid.safety.predictor import load_collision_net
 
-    tensors, _ = load_tensors(weights, TRAIN_COMMAND)
-    net = CollisionNet()
-    net.load_state_dict(tensors)
-    return net.eval()
+    return load_collision_net(weights)[0]
 
 
 def evaluate_collision(net: CollisionNet, data: CollisionData, seed: int = 0, batches: int = 25_000,
                        threshold: float = 0.5) -> tuple[dict, np.ndarray]:
     """Figures of `net` on `data`; returns (figures, per-frame probabilities)."""
-    p = predict(net, data.features, data.actions)
+    p = predict(net, network_inputs(net, data), data.actions)
     figures = paper_protocol(p, data.labels, batches=batches, seed=seed, threshold=threshold)
     figures["natural"] = natural_balance(p, data.labels, threshold)
     figures["reliability"] = reliability(p, data.labels)

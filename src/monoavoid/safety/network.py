@@ -3,13 +3,17 @@
 Input: the policy's 160-vector (normalised depth 144 + kinematics 16; Table 4's "input length 10" contradicts
 the text, which says the input is the policy input). 160 -> 256 -> 256 -> 128 -> 32 (LeakyReLU), concatenated
 with the one-hot of the action the pilot intends (32 + 4), -> 32 -> 32 -> 32 (LeakyReLU) -> 2 logits
-(no collision, collision); softmax gives P(collision within the next 10 steps)."""
+(no collision, collision); softmax gives P(collision within the next 10 steps).
+
+`history` (default empty: the paper's network) widens the input to the current and earlier frames
+(safety/history.py says why)."""
 
 from __future__ import annotations
 
 import torch
 from torch import nn
 
+from monoavoid.safety.history import check_history
 from monoavoid.sim.actions import PaperAction
 
 FEATURES = 160
@@ -17,11 +21,12 @@ ACTIONS = len(PaperAction)
 
 
 class CollisionNet(nn.Module):
-    def __init__(self, features: int = FEATURES, actions: int = ACTIONS) -> None:
+    def __init__(self, features: int = FEATURES, actions: int = ACTIONS, history: tuple[int, ...] = ()) -> None:
         super().__init__()
         self.actions = actions
+        self.history = check_history(history)
         self.state = nn.Sequential(
-            nn.Linear(features, 256), nn.LeakyReLU(),
+            nn.Linear(features * (1 + len(self.history)), 256), nn.LeakyReLU(),
             nn.Linear(256, 256), nn.LeakyReLU(),
             nn.Linear(256, 128), nn.LeakyReLU(),
             nn.Linear(128, 32), nn.LeakyReLU(),
@@ -34,7 +39,7 @@ class CollisionNet(nn.Module):
         )
 
     def forward(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """features [B, 160] float, action [B] int64 paper-action index -> logits [B, 2]."""
+        """features [B, 160 * (1 + len(history))] float, action [B] int64 paper-action index -> logits [B, 2]."""
         one_hot = nn.functional.one_hot(action.long(), self.actions).to(features.dtype)
         return self.head(torch.cat([self.state(features), one_hot], dim=1))
 

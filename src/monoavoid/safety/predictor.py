@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from monoavoid.policy.features import feature_vector
+from monoavoid.safety.history import FrameHistory
 from monoavoid.safety.network import CollisionNet
 from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.weights_io import WeightsError, load_tensors
@@ -25,20 +26,38 @@ def shipped_collision_weights(pilot: str) -> Path:
     return Path(str(resources.files("monoavoid") / "weights" / f"{SHIPPED[pilot]}.safetensors"))
 
 
+def load_collision_net(weights: str | Path) -> tuple[CollisionNet, dict]:
+    """A trained CollisionNet (in eval mode, with the history its sidecar names) and its sidecar."""
+    tensors, sidecar = load_tensors(weights, TRAIN_COMMAND)
+    try:
+        net = CollisionNet(history=tuple(sidecar.get("history", ())))
+        net.load_state_dict(tensors)
+    except (RuntimeError, ValueError) as error:
+        raise WeightsError(f"weights file {weights} is not a CollisionNet with the history its sidecar names "
+                           f"({error}); remake it with `{TRAIN_COMMAND}`") from error
+    return net.eval(), sidecar
+
+
 class LearnedPredictor:
-    """P(collision within 10 steps | the 160-vector of `obs`, the paper action nearest the intended action)."""
+    """P(collision within 10 steps | the 160-vector of `obs` (and of earlier steps, for a net with a history),
+    the paper action nearest the intended action).
+
+    Call once per step: `probability` when the nominal pilot proposes an action, `observe` on steps somebody
+    else flies, so that the earlier frames are the episode's own; `reset` between episodes."""
 
     def __init__(self, weights: str | Path, depth_key: str = "depth_estimate") -> None:
-        tensors, self.sidecar = load_tensors(weights, TRAIN_COMMAND)
-        self.net = CollisionNet()
-        try:
-            self.net.load_state_dict(tensors)
-        except RuntimeError as error:
-            raise WeightsError(f"weights file {weights} is not a CollisionNet ({error}); remake it with `{TRAIN_COMMAND}`") from error
-        self.net.eval()
+        self.net, self.sidecar = load_collision_net(weights)
         self.depth_key = depth_key
+        self.frames = FrameHistory(self.net.history)
+
+    def reset(self) -> None:
+        self.frames.reset()
+
+    def observe(self, obs: dict[str, np.ndarray]) -> None:
+        self.frames.push(feature_vector(obs[self.depth_key], obs["kinematics"]))
 
     def probability(self, obs: dict[str, np.ndarray], action: np.ndarray) -> float:
-        features = torch.from_numpy(feature_vector(obs[self.depth_key], obs["kinematics"]))[None]
+        self.observe(obs)
+        features = torch.from_numpy(self.frames.stacked())[None]
         index = torch.tensor([nearest_paper_action(action)])
         return float(self.net.collision_probability(features, index)[0])

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from monoavoid.safety.collection import SOURCE_SHIFT, CollisionData, load_collision_data
+from monoavoid.safety.history import check_history, stacked_features
 from monoavoid.safety.metrics import natural_balance, paper_protocol
 from monoavoid.safety.network import CollisionNet
 from monoavoid.weights_io import atomic_write_text, git_revision, load_tensors, optimizer_tensors, restore_optimizer, save_tensors
@@ -41,6 +42,9 @@ class TrainCollisionConfig:
     """Fraction of episodes (by course seed) held out for validation."""
     eval_every: int = 1_000
     seed: int = 0
+    history: tuple[int, ...] = ()
+    """Earlier frames the network also reads, in steps before the current one (safety/history.py);
+    () is the paper's single-frame network."""
     notes: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -50,6 +54,7 @@ class TrainCollisionConfig:
             raise ValueError(f"val_fraction must lie in (0, 1), got {self.val_fraction}")
         if self.batches < 1 or self.batch_size < 4:
             raise ValueError("batches must be >= 1 and batch_size >= 4")
+        object.__setattr__(self, "history", check_history(self.history))
 
 
 def split_by_episode(data: CollisionData, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -61,7 +66,13 @@ def split_by_episode(data: CollisionData, val_fraction: float, seed: int) -> tup
     return ~val, val
 
 
+def network_inputs(net: CollisionNet, data: CollisionData) -> np.ndarray:
+    """The frames of `data` as `net` reads them: with its earlier frames stacked on (none for the paper's net)."""
+    return stacked_features(data.features, data.step, net.history)
+
+
 def predict(net: CollisionNet, features: np.ndarray, actions: np.ndarray, batch: int = 8192) -> np.ndarray:
+    """P(collision) per frame; `features` as `network_inputs` gives them."""
     net.eval()
     out = []
     with torch.no_grad():
@@ -92,7 +103,7 @@ def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None
              "val_frames": int(len(val.labels)), "val_positive_frames": int(val.labels.sum()),
              "val_episodes": val.episodes}
     log.info("data: %s", sizes)
-    net = CollisionNet()
+    net = CollisionNet(history=config.history)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     state = {"batches": 0, "wall_s": 0.0, "best_ap": -1.0, "best_batches": 0, "history": []}
     checkpoint = out / "checkpoint.safetensors"
@@ -105,7 +116,8 @@ def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None
     rng = np.random.default_rng([config.seed, state["batches"]])
     n_pos = max(1, int(round(config.batch_size * config.positive_fraction)))
     n_neg = config.batch_size - n_pos
-    features, actions = torch.from_numpy(train.features), torch.from_numpy(train.actions)
+    features, actions = torch.from_numpy(network_inputs(net, train)), torch.from_numpy(train.actions)
+    val_features = network_inputs(net, val)
     targets = torch.from_numpy(train.labels.astype(np.int64))
     loss_fn = torch.nn.CrossEntropyLoss()
     writer = SummaryWriter(str(out / "tensorboard"))
@@ -120,7 +132,7 @@ def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None
         if state["batches"] % 100 == 0:
             writer.add_scalar("train/loss", loss.item(), state["batches"])
         if state["batches"] % config.eval_every == 0 or state["batches"] == config.batches:
-            p = predict(net, val.features, val.actions)
+            p = predict(net, val_features, val.actions)
             natural = natural_balance(p, val.labels)
             protocol = paper_protocol(p, val.labels, batches=2_000, seed=config.seed)
             entry = {"batches": state["batches"], "val_loss": natural["cross_entropy"], "val_ap": natural["average_precision"],
@@ -136,7 +148,7 @@ def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None
                 state["best_ap"] = natural["average_precision"]
                 state["best_batches"] = state["batches"]
                 save_tensors(out / "best.safetensors", net.state_dict(), {
-                    "config": asdict(config), "data": sizes, "validation": entry, "git_revision": git_revision()})
+                    "config": asdict(config), "history": list(config.history), "data": sizes, "validation": entry, "git_revision": git_revision()})
             opt_tensors, opt_meta = optimizer_tensors(optimizer)
             save_tensors(checkpoint, {**{f"net.{k}": v for k, v in net.state_dict().items()}, **opt_tensors},
                          {"config": asdict(config), "optimizer": opt_meta, "state": state})

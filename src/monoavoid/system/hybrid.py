@@ -14,6 +14,9 @@ from monoavoid.sim.pilots import Pilot
 
 
 class CollisionPredictor(Protocol):
+    """`probability` on the steps the nominal pilot proposes an action. A predictor that remembers earlier
+    frames also has `observe(obs)`, called on the steps the contingency flies, and `reset()` between episodes."""
+
     def probability(self, obs: dict[str, np.ndarray], action: np.ndarray) -> float: ...
 
 
@@ -42,8 +45,9 @@ class HybridPilot:
 
     def reset(self, seed: int | None = None) -> None:
         self.nominal.reset(seed)
-        if hasattr(self.contingency, "reset"):
-            self.contingency.reset()  # options that keep state across activations start each episode afresh
+        for part in (self.contingency, self.predictor):
+            if hasattr(part, "reset"):
+                part.reset()  # parts that keep state across steps start each episode afresh
         self.log = StepLog()
         self.in_contingency = False
         self._contingency_steps = 0
@@ -63,6 +67,8 @@ class HybridPilot:
                 return intended
         else:
             p = float("nan")
+            if hasattr(self.predictor, "observe"):
+                self.predictor.observe(obs)  # its earlier frames stay this episode's own
         action = self.contingency.act(obs)
         self._contingency_steps += 1
         self.log.controller.append("contingency")

@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: install test test-all demo benchmark clean
+.PHONY: install test test-all demo benchmark tianshou-comparison clean
 
 install: $(STAMP)
 
@@ -28,6 +28,19 @@ demo: $(STAMP)
 
 benchmark: $(STAMP)
 	$(VENV)/bin/monoavoid benchmark --json out/benchmark.json
+
+# tianshou beside our own Rainbow (benchmarks/tianshou_comparison.py); its own venv keeps tianshou's
+# dependencies (numba, pandas, h5py, ...) out of the package's.
+TS_VENV := .venv-tianshou
+$(TS_VENV)/.installed: pyproject.toml
+	test -x $(TS_VENV)/bin/python || $(PYTHON) -m venv $(TS_VENV)
+	$(TS_VENV)/bin/python -m pip install -q --upgrade pip
+	$(TS_VENV)/bin/python -m pip install -q torch==2.13.0
+	$(TS_VENV)/bin/python -m pip install -q tianshou==2.1.0 -e .
+	touch $@
+
+tianshou-comparison: $(TS_VENV)/.installed
+	$(TS_VENV)/bin/python benchmarks/tianshou_comparison.py --json out/tianshou_comparison.json
 
 clean:
 	rm -rf out .pytest_cache

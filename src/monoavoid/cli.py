@@ -171,9 +171,9 @@ def _train_collision(args: argparse.Namespace) -> int:
 
     config = TrainCollisionConfig(data=tuple(args.data), train_only=tuple(args.train_only or ()), out_dir=args.out,
                                   batches=args.batches, lr=args.lr, seed=args.seed, eval_every=args.eval_every,
-                                  history=_history(args.history))
+                                  history=_history(args.history), select_by=args.select_by)
     summary = train_collision(config, progress=print)
-    print(json.dumps({k: summary[k] for k in ("data", "best_ap", "best_batches", "wall_s")}, indent=2))
+    print(json.dumps({k: summary[k] for k in ("data", "best_score", "best_batches", "wall_s")}, indent=2))
     if args.export:
         print(f"exported {export_collision_weights(args.out, args.export)}")
     return 0
@@ -185,14 +185,14 @@ def _eval_collision(args: argparse.Namespace) -> int:
     from monoavoid.safety.predictor import shipped_collision_weights
     from monoavoid.weights_io import atomic_write_text
 
-    data_dir = args.data or f"out/collision_eval_{args.pilot}_{args.seed}"
-    if not args.data or not any(Path(data_dir).glob("shard_*.npz")):
+    data_dirs = args.data or [f"out/collision_eval_{args.pilot}_{args.seed}"]
+    if len(data_dirs) == 1 and not any(Path(data_dirs[0]).glob("shard_*.npz")):
         collect_collision(CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed,
-                                                 out_dir=data_dir, workers=args.workers))
+                                                 out_dir=data_dirs[0], workers=args.workers))
     weights = args.weights or shipped_collision_weights(args.pilot)
-    figures, _ = evaluate_collision(load_net(weights), load_collision_data(data_dir), seed=args.seed,
+    figures, _ = evaluate_collision(load_net(weights), load_collision_data(*data_dirs), seed=args.seed,
                                     batches=args.batches, threshold=args.threshold)
-    figures.update(weights=str(weights), data_dir=str(data_dir), seed=args.seed)
+    figures.update(weights=str(weights), data_dir=", ".join(map(str, data_dirs)), seed=args.seed)
     if args.json:
         atomic_write_text(Path(args.json), json.dumps(figures, indent=2))
     if args.figure:
@@ -391,6 +391,8 @@ def build_parser() -> argparse.ArgumentParser:
     train_c.add_argument("--lr", type=float, default=1e-3)
     train_c.add_argument("--seed", type=int, default=0)
     train_c.add_argument("--eval-every", type=int, default=1_000)
+    train_c.add_argument("--select-by", choices=["protocol_f1", "average_precision"], default="protocol_f1",
+                         help="validation figure that keeps the best checkpoint")
     train_c.add_argument("--history", default="none",
                          help="earlier frames to read too, in steps back (e.g. 10,20); 'none': the paper's single-frame net")
     train_c.add_argument("--export", help="also copy the best weights (+ sidecar) here, e.g. src/monoavoid/weights/collision_rl.safetensors")
@@ -400,7 +402,8 @@ def build_parser() -> argparse.ArgumentParser:
     eval_c.add_argument("--pilot", choices=["rl", "straight"], default="rl")
     eval_c.add_argument("--seed", type=int, default=3_000_000, help="fresh course seeds S..S+episodes-1, and the batch sampling seed")
     eval_c.add_argument("--episodes", type=int, default=200)
-    eval_c.add_argument("--data", help="a collect-collision folder of fresh episodes (collected here when empty)")
+    eval_c.add_argument("--data", nargs="+", help="collect-collision folders of fresh episodes (one empty folder: "
+                        "--episodes are collected into it first)")
     eval_c.add_argument("--weights", help="predictor weights (default: shipped for --pilot)")
     eval_c.add_argument("--batches", type=int, default=25_000)
     eval_c.add_argument("--threshold", type=float, default=0.5)

@@ -1,8 +1,8 @@
 """`monoavoid train-collision`: supervised training of the collision predictor.
 
 Cross entropy; every batch holds 25 % positive and 75 % negative frames (the paper's sampling); a held-out
-set of whole episodes (never single frames) picks the best checkpoint by average precision on the natural
-class balance. Checkpoints (network, optimiser, counters) are written atomically and resume after a kill.
+set of whole episodes (never single frames) picks the best checkpoint by the paper-protocol F1 (or, with
+`select_by="average_precision"`, by average precision on the natural class balance). Checkpoints (network, optimiser, counters) are written atomically and resume after a kill.
 """
 
 from __future__ import annotations
@@ -26,6 +26,9 @@ from monoavoid.weights_io import atomic_write_text, git_revision, load_tensors, 
 log = logging.getLogger(__name__)
 
 
+SELECT_BY = {"protocol_f1": "val_protocol_f1", "average_precision": "val_ap"}
+
+
 @dataclass(frozen=True)
 class TrainCollisionConfig:
     data: tuple[str, ...] = ("data/collision_rl",)
@@ -42,6 +45,9 @@ class TrainCollisionConfig:
     """Fraction of episodes (by course seed) held out for validation."""
     eval_every: int = 1_000
     seed: int = 0
+    select_by: str = "protocol_f1"
+    """Which validation figure keeps the best checkpoint: "protocol_f1" (the paper's balanced batches, the figure
+    Table 5 reports; it favours recall at the 0.5 threshold) or "average_precision" (ranking on every frame)."""
     history: tuple[int, ...] = ()
     """Earlier frames the network also reads, in steps before the current one (safety/history.py);
     () is the paper's single-frame network."""
@@ -55,6 +61,8 @@ class TrainCollisionConfig:
         if self.batches < 1 or self.batch_size < 4:
             raise ValueError("batches must be >= 1 and batch_size >= 4")
         object.__setattr__(self, "history", check_history(self.history))
+        if self.select_by not in SELECT_BY:
+            raise ValueError(f"select_by must be one of {', '.join(SELECT_BY)}, got {self.select_by!r}")
 
 
 def split_by_episode(data: CollisionData, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -105,13 +113,14 @@ def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None
     log.info("data: %s", sizes)
     net = CollisionNet(history=config.history)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    state = {"batches": 0, "wall_s": 0.0, "best_ap": -1.0, "best_batches": 0, "history": []}
+    state = {"batches": 0, "wall_s": 0.0, "best_score": -1.0, "best_batches": 0, "history": []}
     checkpoint = out / "checkpoint.safetensors"
     if checkpoint.exists():
         tensors, meta = load_tensors(checkpoint, f"monoavoid train-collision --out {out}")
         net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
         restore_optimizer(optimizer, tensors, meta["optimizer"])
         state = meta["state"]
+        state.setdefault("best_score", state.pop("best_ap", -1.0))  # checkpoints from before select_by
         log.info("resumed at batch %d", state["batches"])
     rng = np.random.default_rng([config.seed, state["batches"]])
     n_pos = max(1, int(round(config.batch_size * config.positive_fraction)))
@@ -144,8 +153,8 @@ def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None
                     writer.add_scalar(f"val/{key[4:]}", value, state["batches"])
             state["wall_s"] += time.perf_counter() - start
             start = time.perf_counter()
-            if natural["average_precision"] > state["best_ap"]:
-                state["best_ap"] = natural["average_precision"]
+            if entry[SELECT_BY[config.select_by]] > state["best_score"]:
+                state["best_score"] = entry[SELECT_BY[config.select_by]]
                 state["best_batches"] = state["batches"]
                 save_tensors(out / "best.safetensors", net.state_dict(), {
                     "config": asdict(config), "history": list(config.history), "data": sizes, "validation": entry, "git_revision": git_revision()})
@@ -158,7 +167,7 @@ def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None
             if progress:
                 progress(message)
     writer.close()
-    summary = {"config": asdict(config), "data": sizes, **{k: state[k] for k in ("batches", "wall_s", "best_ap", "best_batches")},
+    summary = {"config": asdict(config), "data": sizes, **{k: state[k] for k in ("batches", "wall_s", "best_score", "best_batches")},
                "history": state["history"], "git_revision": git_revision()}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     return summary

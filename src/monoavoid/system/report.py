@@ -7,6 +7,9 @@ from pathlib import Path
 from monoavoid.system import paper_figures as paper
 from monoavoid.weights_io import atomic_write_text
 
+TABLE5_COLUMNS = {"rl": "ours, RL pilot (3 frames, shipped)", "rl_paper": "ours, RL pilot (Table 4's single frame)",
+                  "straight": "ours, straight pilot"}
+
 
 def _pct(value) -> str:
     return "-" if value is None else f"{100 * value:.1f} %"
@@ -77,20 +80,22 @@ def write_report(results: dict, path: Path) -> Path:
                          f"({t.get('machine')})")
         lines += ["", "![learning curve](learning_curve.png)", ""]
     if "collision" in results:
-        lines += ["## Table 5: collision predictor (paper protocol: 25,000 batches of 24 negative + 8 positive frames)", "",
-                  "| metric | paper | ours, RL pilot | ours, straight pilot |", "|---|---|---|---|"]
         c = results["collision"]
+        columns = [k for k in TABLE5_COLUMNS if k in c]
+        lines += ["## Table 5: collision predictor (paper protocol: 25,000 batches of 24 negative + 8 positive frames)", "",
+                  "| metric | paper | " + " | ".join(TABLE5_COLUMNS[k] for k in columns) + " |",
+                  "|---|---|" + "---|" * len(columns)]
         for key, ref in paper.TABLE5_COLLISION.items():
-            lines.append(f"| {key} | {ref} | {c['rl'][key]:.3f} | {c['straight'][key]:.3f} |")
+            lines.append(f"| {key} | {ref} | " + " | ".join(f"{c[k][key]:.3f}" for k in columns) + " |")
         lines += ["", "On the natural class balance (every frame of the fresh episodes, threshold 0.5):", "",
                   "| pilot | frames | positive | precision | recall | F1 | AUROC | AP | false alarms / episode | missed collisions |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
-        for pilot in ("rl", "straight"):
+        for pilot in columns:
             n, a = c[pilot]["natural"], c[pilot]["alarms"]
-            lines.append(f"| {pilot} | {n['frames']} | {n['positive_frames']} | {n['precision']:.3f} | {n['recall']:.3f} | "
+            lines.append(f"| {TABLE5_COLUMNS[pilot]} | {n['frames']} | {n['positive_frames']} | {n['precision']:.3f} | {n['recall']:.3f} | "
                          f"{n['f1']:.3f} | {n['auroc']:.3f} | {n['average_precision']:.3f} | "
                          f"{a['false_alarms_per_episode']:.2f} | {a['missed_collisions']} of {a['collision_episodes']} |")
-        lines += ["", "![rl](collision_rl.png)", "", "![straight](collision_straight.png)", ""]
+        lines += [""] + [f"![{k}](collision_{k}.png)\n" for k in columns]
     if "systems" in results:
         lines += ["## Table 6: the systems", "", "| | " + " | ".join(results["systems"]) + " |",
                   "|---|" + "---|" * len(results["systems"])]

@@ -23,7 +23,16 @@ from monoavoid.weights_io import atomic_write_text, git_revision
 log = logging.getLogger(__name__)
 PARTS = ("depth", "policy", "collision", "systems", "sweep")
 TABLE6 = ("hybrid-astar", "hybrid-expert", "rl", "expert-only")
-WEIGHT_NAMES = ("depth", "policy_l20", "policy_l30", "policy", "policy_true_l20", "collision_rl", "collision_straight")
+WEIGHT_NAMES = ("depth", "policy_l20", "policy_l30", "policy", "policy_true_l20", "collision_rl", "collision_rl_paper",
+                "collision_straight")
+COLLISION_RECIPES = {  # how the shipped predictors were made (README, "Collision predictor")
+    "collision_rl": dict(pilot="rl", episodes=2000, batches=8000, eval_every=500, history=(10, 20), select_by="protocol_f1"),
+    "collision_rl_paper": dict(pilot="rl", episodes=2000, batches=8000, eval_every=500, history=(), select_by="protocol_f1"),
+    "collision_straight": dict(pilot="straight", episodes=1000, batches=8000, eval_every=1000, history=(),
+                               select_by="average_precision"),
+}
+TABLE5 = {"rl": ("rl", "collision_rl"), "rl_paper": ("rl", "collision_rl_paper"), "straight": ("straight", "collision_straight")}
+"""Table 5 columns: name -> (pilot that flies the fresh episodes, predictor weights)."""
 
 
 @dataclass(frozen=True)
@@ -88,14 +97,16 @@ def retrain_all(config: ReproduceConfig, progress: Callable[[str], None]) -> dic
     train_policy(TrainPolicyConfig(depth="true", penalty_schedule="20:50000", out_dir=str(runs / "policy_true"),
                                    eval_episodes=10), progress)
     weights["policy_true_l20"] = str(export_policy(runs / "policy_true", 0, runs / "weights" / "policy_true_l20.safetensors"))
-    for pilot, batches in (("rl", 6000), ("straight", 8000)):  # as the shipped predictors were made
-        progress(f"retrain: collision data and predictor, {pilot} pilot")
+    for name, recipe in COLLISION_RECIPES.items():
+        recipe = dict(recipe)
+        pilot, episodes = recipe.pop("pilot"), recipe.pop("episodes")
+        progress(f"retrain: collision data ({pilot} pilot) and the {name} predictor")
         data = str(runs / f"data_collision_{pilot}")
-        collect_collision(CollectCollisionConfig(pilot=pilot, episodes=1000, seed=0, out_dir=data,
+        collect_collision(CollectCollisionConfig(pilot=pilot, episodes=episodes, seed=0, out_dir=data,
                                                  policy_weights=weights["policy"], depth_weights=weights["depth"]))
-        run = runs / f"collision_{pilot}"
-        train_collision(TrainCollisionConfig(data=(data,), out_dir=str(run), batches=batches), progress)
-        weights[f"collision_{pilot}"] = str(export_collision_weights(run, runs / "weights" / f"collision_{pilot}.safetensors"))
+        run = runs / name
+        train_collision(TrainCollisionConfig(data=(data,), out_dir=str(run), **recipe), progress)
+        weights[name] = str(export_collision_weights(run, runs / "weights" / f"{name}.safetensors"))
     return weights
 
 
@@ -191,21 +202,21 @@ def reproduce(config: ReproduceConfig, progress: Callable[[str], None] = print) 
         from monoavoid.safety.evaluation import collision_figure, evaluate_collision, load_net
 
         results["collision"] = {}
-        for pilot in ("rl", "straight"):
-            progress(f"Table 5: collision predictor, {pilot} pilot, {config.collision_episodes} fresh episodes")
+        for column, (pilot, predictor) in TABLE5.items():
+            progress(f"Table 5: {predictor}, {pilot} pilot, {config.collision_episodes} fresh episodes")
 
-            def run(pilot: str = pilot) -> dict:
+            def run(pilot: str = pilot, predictor: str = predictor) -> dict:
                 data = out / f"collision_data_{pilot}"
                 collect_collision(CollectCollisionConfig(
                     pilot=pilot, episodes=config.collision_episodes, seed=config.collision_seed, out_dir=str(data),
                     workers=config.workers, policy_weights=weights["policy"], depth_weights=weights["depth"]))
-                figures, _ = evaluate_collision(load_net(weights[f"collision_{pilot}"]), load_collision_data(data),
+                figures, _ = evaluate_collision(load_net(weights[predictor]), load_collision_data(data),
                                                 seed=config.collision_seed)
                 return figures
 
-            results["collision"][pilot] = _cached(out / f"collision_{pilot}.json", run)
-            collision_figure(results["collision"][pilot], out / f"collision_{pilot}.png",
-                             f"collision predictor, {pilot} pilot, fresh seeds")
+            results["collision"][column] = _cached(out / f"{predictor}.json", run)
+            collision_figure(results["collision"][column], out / f"{predictor}.png",
+                             f"{predictor}, {pilot} pilot, fresh seeds")
         results["wall_clock_s"]["collision"] = time.perf_counter() - start
     if "systems" in config.parts:
         results["systems"] = {}

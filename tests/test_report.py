@@ -35,6 +35,10 @@ def test_report_puts_ours_beside_the_paper(tmp_path):
     assert "| 40 | estimated | 10 | 10.0 % | 0.0 % | 0.0 % | 90.0 % | 400.0 +- 2.0 | 59.7 % | 321.4 +- 3.6 |" in text
     assert "| f1 | 0.963 | 0.870 | 0.870 |" in text
     assert "94.9 %" in text and "threshold_sweep.png" in text and "test cpu" in text
+    results["collision"]["rl_paper"] = {**collision, "f1": 0.5}  # the single-frame predictor gets its own column
+    text = write_report(results, tmp_path / "REPORT.md").read_text()
+    assert "Table 4's single frame" in text and "| f1 | 0.963 | 0.870 | 0.500 | 0.870 |" in text
+    assert "![rl_paper](collision_rl_paper.png)" in text
 
 
 def test_reproduce_rejects_unknown_parts():

@@ -123,3 +123,14 @@ def test_hybrid_feeds_the_predictor_every_step_and_resets_it():
     assert predictor.resets == 1
     # Step 1 raises the alarm (its frame came with the probability); the contingency flies steps 1 and 2.
     assert predictor.seen == [("probability", 0), ("probability", 1), ("observe", 2), ("probability", 3)]
+
+
+def test_shipped_predictors_name_their_history():
+    from importlib import resources
+
+    from monoavoid.safety.predictor import load_collision_net
+
+    root = resources.files("monoavoid") / "weights"
+    assert load_collision_net(root / "collision_rl_3frame.safetensors")[0].history == (10, 20)
+    for single in ("collision_rl", "collision_rl_paper", "collision_straight"):  # Table 4's single frame
+        assert load_collision_net(root / f"{single}.safetensors")[0].history == ()

@@ -37,7 +37,7 @@ def test_report_puts_ours_beside_the_paper(tmp_path):
     assert "94.9 %" in text and "threshold_sweep.png" in text and "test cpu" in text
     results["collision"]["rl_paper"] = {**collision, "f1": 0.5}  # the single-frame predictor gets its own column
     text = write_report(results, tmp_path / "REPORT.md").read_text()
-    assert "Table 4's single frame" in text and "| f1 | 0.963 | 0.870 | 0.500 | 0.870 |" in text
+    assert "single frame, 2000 episodes" in text and "| f1 | 0.963 | 0.870 | 0.500 | 0.870 |" in text
     assert "![rl_paper](collision_rl_paper.png)" in text
 
 

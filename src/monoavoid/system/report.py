@@ -7,8 +7,8 @@ from pathlib import Path
 from monoavoid.system import paper_figures as paper
 from monoavoid.weights_io import atomic_write_text
 
-TABLE5_COLUMNS = {"rl": "ours, RL pilot (3 frames, shipped)", "rl_paper": "ours, RL pilot (Table 4's single frame)",
-                  "straight": "ours, straight pilot"}
+TABLE5_COLUMNS = {"rl": "ours, RL pilot (hybrids' predictor)", "rl_3frame": "ours, RL pilot (3 frames)",
+                  "rl_paper": "ours, RL pilot (single frame, 2000 episodes)", "straight": "ours, straight pilot"}
 
 
 def _pct(value) -> str:

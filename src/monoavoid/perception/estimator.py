@@ -74,3 +74,11 @@ class DepthEstimator:
 
     def describe(self) -> str:
         return json.dumps({"weights": str(self.path), "bf16": self.use_bf16, "frames_in": self.frames_in})
+
+
+def with_estimated_depth(env, weights: str | Path | None = None):
+    """`env` with the depth CNN's `depth_estimate` added to each observation (one thread: env workers share
+    the cores)."""
+    from monoavoid.sim.wrappers import DepthEstimate
+
+    return DepthEstimate(env, DepthEstimator(weights, threads=1))

@@ -21,6 +21,11 @@ def shipped_policy_weights(name: str) -> Path:
     return Path(str(resources.files("monoavoid") / "weights" / f"{name}.safetensors"))
 
 
+def default_policy_weights(depth: str) -> Path:
+    """The shipped policy for depth mode "true" (lambda 20, true depth) or "estimated" (the final lambda 40)."""
+    return shipped_policy_weights("policy_true_l20" if depth == "true" else "policy")
+
+
 class RLPilot:
     """`act(obs)` -> the velocity env action of the paper action with the highest expected return."""
 

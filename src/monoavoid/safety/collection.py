@@ -56,20 +56,19 @@ def build_collection_env_and_pilot(config: CollectCollisionConfig):
     """The env (with the depth CNN when `depth="estimated"`) and the pilot that flies it, with no predictor."""
     from monoavoid.sim.env import StreetCourseEnv
     from monoavoid.sim.pilots import StraightPilot
+    from monoavoid.sim.wrappers import depth_key
 
     env = StreetCourseEnv()
     if config.depth == "estimated":
-        from monoavoid.perception.estimator import DepthEstimator
-        from monoavoid.sim.wrappers import DepthEstimate
+        from monoavoid.perception.estimator import with_estimated_depth
 
-        env = DepthEstimate(env, DepthEstimator(config.depth_weights, threads=1))
-    key = "depth_estimate" if config.depth == "estimated" else "depth"
+        env = with_estimated_depth(env, config.depth_weights)
+    key = depth_key(config.depth)
     if config.pilot == "straight":
         return env, StraightPilot(), key
-    from monoavoid.policy.pilot import RLPilot, shipped_policy_weights
+    from monoavoid.policy.pilot import RLPilot, default_policy_weights
 
-    weights = config.policy_weights or shipped_policy_weights("policy_true_l20" if config.depth == "true" else "policy")
-    return env, RLPilot(weights, depth_key=key), key
+    return env, RLPilot(config.policy_weights or default_policy_weights(config.depth), depth_key=key), key
 
 
 def fly_and_record(env, pilot, seed: int, depth_key: str) -> dict[str, np.ndarray]:
@@ -126,11 +125,11 @@ def _collect_shard(index: int) -> tuple[int, int, int]:
 def _resolved(config: CollectCollisionConfig) -> dict:
     """The config with default weights spelled out, so that "shipped" and its path compare equal."""
     from monoavoid.perception.estimator import shipped_depth_weights
-    from monoavoid.policy.pilot import shipped_policy_weights
+    from monoavoid.policy.pilot import default_policy_weights
 
     values = asdict(config)
-    default_policy = shipped_policy_weights("policy_true_l20" if config.depth == "true" else "policy")
-    values["policy_weights"] = str(Path(config.policy_weights or default_policy).resolve()) if config.pilot == "rl" else None
+    policy = config.policy_weights or default_policy_weights(config.depth)
+    values["policy_weights"] = str(Path(policy).resolve()) if config.pilot == "rl" else None
     values["depth_weights"] = (str(Path(config.depth_weights or shipped_depth_weights()).resolve())
                                if config.depth == "estimated" else None)
     return values

@@ -32,6 +32,11 @@ class PaperActions(gym.ActionWrapper):
         return velocity_action(*paper_action_to_velocity(action))
 
 
+def depth_key(depth: str) -> str:
+    """The observation key a pilot reads for `depth` mode "true" or "estimated" (the DepthEstimate wrapper's)."""
+    return "depth_estimate" if depth == "estimated" else "depth"
+
+
 class DepthEstimate(gym.ObservationWrapper):
     """Adds `depth_estimate` float32 (rows, cols) in metres, from `estimator(images[None])[0]`."""
 

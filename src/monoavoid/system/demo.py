@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from monoavoid.sim.config import CourseConfig
+from monoavoid.sim.wrappers import depth_key
 from monoavoid.system.evaluation import fly_episode
 from monoavoid.system.plots import plot_controlled_episodes
 from monoavoid.system.systems import SystemConfig, build_env, build_pilot
@@ -71,7 +72,7 @@ def run_demo(config: DemoConfig) -> DemoResult:
     unwrapped = env.unwrapped
     unwrapped.render_mode = "rgb_array"
     pilot = build_pilot(system, unwrapped.config)
-    key = "depth_estimate" if config.depth == "estimated" else "depth"
+    key = depth_key(config.depth)
     frames: list[np.ndarray] = []
     max_depth = unwrapped.config.camera.max_depth_m
 

@@ -14,6 +14,7 @@ from monoavoid.contingency.trigger import CorridorTrigger
 from monoavoid.sim.config import EnvConfig
 from monoavoid.sim.env import StreetCourseEnv
 from monoavoid.sim.pilots import DepthDodgePilot, Pilot, StraightPilot
+from monoavoid.sim.wrappers import depth_key
 from monoavoid.system.hybrid import HybridPilot
 
 SYSTEMS = ("straight", "dodge", "expert-only", "astar-only", "rl", "hybrid-expert", "hybrid-astar")
@@ -55,18 +56,17 @@ class SystemConfig:
 def build_env(config: SystemConfig, env_config: EnvConfig | None = None):
     env = StreetCourseEnv(env_config)
     if config.depth == "estimated":
-        from monoavoid.perception.estimator import DepthEstimator
-        from monoavoid.sim.wrappers import DepthEstimate
+        from monoavoid.perception.estimator import with_estimated_depth
 
-        return DepthEstimate(env, DepthEstimator(config.depth_weights, threads=1))
+        return with_estimated_depth(env, config.depth_weights)
     return env
 
 
 def _rl_pilot(config: SystemConfig, key: str) -> Pilot:
-    from monoavoid.policy.pilot import RLPilot, shipped_policy_weights
+    from monoavoid.policy.pilot import RLPilot, default_policy_weights
 
-    weights = config.policy_weights or shipped_policy_weights("policy_true_l20" if config.depth == "true" else "policy")
-    return RLPilot(weights, depth_key=key, forward_margin=config.forward_margin)
+    return RLPilot(config.policy_weights or default_policy_weights(config.depth), depth_key=key,
+                   forward_margin=config.forward_margin)
 
 
 def _trigger(config: SystemConfig, env_config: EnvConfig, key: str, nominal: str):
@@ -79,7 +79,7 @@ def _trigger(config: SystemConfig, env_config: EnvConfig, key: str, nominal: str
 
 def build_pilot(config: SystemConfig, env_config: EnvConfig | None = None) -> Pilot:
     env_config = env_config or EnvConfig()
-    key = "depth_estimate" if config.depth == "estimated" else "depth"
+    key = depth_key(config.depth)
     if config.system == "straight":
         return StraightPilot()
     if config.system == "rl":

@@ -145,12 +145,11 @@ def run_monoavoid(steps: int, eval_every: int, eval_episodes: int, envs: int, se
                                checkpoint_every=10 ** 9)
     start = time.perf_counter()
     summary = train_policy(config)
-    total = time.perf_counter() - start
-    # train_policy's wall_s includes its greedy evaluations; time them apart like tianshou's.
-    eval_seconds = total - summary["wall_s"] if summary["wall_s"] < total else 0.0
+    # train_policy's wall_s includes its greedy evaluations (tianshou's figure leaves them out), so this
+    # rate understates ours.
     return {"implementation": "monoavoid lean Rainbow", "env_steps": summary["env_steps"], "train_wall_s": summary["wall_s"],
-            "total_wall_s": total, "env_steps_per_s": summary["env_steps"] / summary["wall_s"],
-            "evaluations": summary["evaluations"], "note_eval_seconds": eval_seconds}
+            "total_wall_s": time.perf_counter() - start, "env_steps_per_s": summary["env_steps"] / summary["wall_s"],
+            "evaluations": summary["evaluations"]}
 
 
 if __name__ == "__main__":  # spawned env workers re-import this module

@@ -185,3 +185,26 @@ def test_folders_loaded_together_keep_their_episodes_apart(tmp_path):
     both = load_collision_data(tmp_path / "a", tmp_path / "b")
     assert both.episodes == 20
     assert both.labels.sum() == load_collision_data(tmp_path / "a").labels.sum() * 2
+
+
+def test_mirror_augmentation_teaches_the_mirror_image_of_a_danger(tmp_path):
+    import torch
+
+    from monoavoid.policy.features import mirror_features
+    from monoavoid.safety.evaluation import load_net
+    from monoavoid.safety.training import TrainCollisionConfig, train_collision
+
+    _synthetic_shards(tmp_path / "data")  # the danger shows in depth cell (row 0, column 0) only
+    danger = np.zeros((1, 160), np.float32)
+    danger[0, 0] = 1.5
+    mirrored = torch.from_numpy(mirror_features(danger))  # the same danger in column 15
+    assert mirrored[0, 15] == 1.5
+    forward = torch.ones(1, dtype=torch.int64)
+    probabilities = {}
+    for mirror in (False, True):
+        out = tmp_path / f"run_{mirror}"
+        train_collision(TrainCollisionConfig(data=(str(tmp_path / "data"),), out_dir=str(out), batches=300,
+                                             eval_every=300, val_fraction=0.25, mirror=mirror, cosine=True))
+        net = load_net(out / "best.safetensors")
+        probabilities[mirror] = float(net.collision_probability(mirrored, forward)[0])
+    assert probabilities[True] > 0.9 > 0.5 > probabilities[False], probabilities

@@ -171,7 +171,8 @@ def _train_collision(args: argparse.Namespace) -> int:
 
     config = TrainCollisionConfig(data=tuple(args.data), train_only=tuple(args.train_only or ()), out_dir=args.out,
                                   batches=args.batches, lr=args.lr, seed=args.seed, eval_every=args.eval_every,
-                                  history=_history(args.history), select_by=args.select_by)
+                                  history=_history(args.history), select_by=args.select_by,
+                                  mirror=args.mirror, cosine=args.cosine, batch_size=args.batch_size)
     summary = train_collision(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("data", "best_score", "best_batches", "wall_s")}, indent=2))
     if args.export:
@@ -395,6 +396,10 @@ def build_parser() -> argparse.ArgumentParser:
                          help="validation figure that keeps the best checkpoint")
     train_c.add_argument("--history", default="none",
                          help="earlier frames to read too, in steps back (e.g. 10,20); 'none': the paper's single-frame net")
+    train_c.add_argument("--cosine", action="store_true", help="anneal the learning rate to zero over --batches")
+    train_c.add_argument("--batch-size", type=int, default=64, help="frames per batch (25 %% of them positive)")
+    train_c.add_argument("--mirror", action="store_true",
+                         help="mirror a random half of each batch (left-right reflection of the course; doubles the data)")
     train_c.add_argument("--export", help="also copy the best weights (+ sidecar) here, e.g. src/monoavoid/weights/collision_rl.safetensors")
     train_c.set_defaults(func=_train_collision)
 

@@ -287,6 +287,10 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
                     writer.add_scalar("eval/completion_rate", evaluation["completion_rate"], state["env_steps"])
                     if evaluation["completion_rate"] >= 0.8 and state["first_80_steps"] is None:
                         state["first_80_steps"] = state["env_steps"]
+                    # Every evaluated network is kept (~0.75 MB each), so a later selection on more validation
+                    # courses than the in-training evaluation can afford is possible (e.g. for episode length).
+                    save_tensors(out / "snapshots" / f"steps_{state['env_steps']:07d}.safetensors", agent.online.state_dict(),
+                                 {"config": asdict(config), "evaluation": evaluation, "penalty": penalty})
                     if selection_score(evaluation) > tuple(state["best_score"]):
                         state["best_score"] = list(selection_score(evaluation))
                         save_tensors(out / f"best_stage{state['stage']}.safetensors", agent.online.state_dict(),

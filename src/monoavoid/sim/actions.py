@@ -77,3 +77,7 @@ def nearest_paper_action(action: np.ndarray) -> int:
     action: how the collision predictor reads the intent of a pilot that flies the velocity env."""
     velocity = action_to_velocity(action)
     return int(np.argmin(np.linalg.norm(_TABLE - velocity, axis=1)))
+
+
+MIRRORED_PAPER_ACTION = np.array([PaperAction.RIGHT, PaperAction.FORWARD, PaperAction.LEFT, PaperAction.REVERSE], np.int64)
+"""Index i holds the paper action that the mirror image (y -> -y) of action i is: LEFT and RIGHT swap."""

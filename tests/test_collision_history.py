@@ -132,5 +132,6 @@ def test_shipped_predictors_name_their_history():
 
     root = resources.files("monoavoid") / "weights"
     assert load_collision_net(root / "collision_rl_3frame.safetensors")[0].history == (10, 20)
+    assert load_collision_net(root / "collision_rl_4frame.safetensors")[0].history == (5, 10, 20)
     for single in ("collision_rl", "collision_rl_paper", "collision_straight"):  # Table 4's single frame
         assert load_collision_net(root / f"{single}.safetensors")[0].history == ()

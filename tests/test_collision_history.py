@@ -80,7 +80,8 @@ def test_weights_carry_their_history(tmp_path):
     np.testing.assert_allclose(got, expected[1:], rtol=1e-5)
 
 
-def test_hybrid_feeds_the_predictor_every_step_and_resets_it():
+@pytest.mark.parametrize("fresh_at_handback", [False, True])
+def test_hybrid_feeds_the_predictor_every_step_and_resets_it(fresh_at_handback):
     from monoavoid.system.hybrid import HybridPilot
 
     class Remembering:
@@ -116,11 +117,11 @@ def test_hybrid_feeds_the_predictor_every_step_and_resets_it():
             return np.array([0.75, 0, 0], np.float32)
 
     predictor = Remembering()
-    pilot = HybridPilot(Nominal(), predictor, TwoSteps())
+    pilot = HybridPilot(Nominal(), predictor, TwoSteps(), fresh_history_at_handback=fresh_at_handback)
     pilot.reset(0)
     for t in range(4):
         pilot.act({"t": t})
-    assert predictor.resets == 1
+    assert predictor.resets == 1 + fresh_at_handback  # the episode's start, and (if asked) the hand-back after step 2
     # Step 1 raises the alarm (its frame came with the probability); the contingency flies steps 1 and 2.
     assert predictor.seen == [("probability", 0), ("probability", 1), ("observe", 2), ("probability", 3)]
 

@@ -97,7 +97,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     system = SystemConfig(system=args.system, depth=args.depth, expert=args.expert, trigger=args.trigger,
                           trigger_range_m=args.trigger_range, threshold=args.threshold, depth_weights=args.depth_weights,
                           policy_weights=args.policy_weights, collision_weights=args.collision_weights,
-                          forward_margin=args.forward_margin)
+                          forward_margin=args.forward_margin, fresh_history_at_handback=args.fresh_history_at_handback)
     config = EvaluateConfig(system=system, episodes=args.episodes, seed=args.seed, workers=args.workers, csv_path=args.csv)
     with tqdm(total=args.episodes, unit="episode", desc=f"evaluate {args.system}") as bar:
         def progress(done: int, total: int) -> None:
@@ -329,6 +329,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_argument("--forward-margin", type=float,
                             help="RL pilot: fly FORWARD unless another action beats it by more than this (default: sidecar's, else 0)")
     evaluation.add_argument("--collision-weights", help="collision predictor weights (default: shipped for the nominal pilot)")
+    evaluation.add_argument("--fresh-history-at-handback", action="store_true",
+                            help="a predictor with earlier frames forgets them when the contingency hands back")
     evaluation.add_argument("--trigger", choices=["learned", "corridor"], default="learned",
                             help="what starts the contingency: the collision predictor or the geometric corridor stand-in")
     evaluation.set_defaults(func=_evaluate)
@@ -369,8 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", default="out/reproduce")
     rep.add_argument("--parts", nargs="+", choices=["depth", "policy", "collision", "systems", "sweep"])
     rep.add_argument("--retrain", action="store_true", help="train every network from scratch first (hours on 2 cores)")
-    rep.add_argument("--weights", nargs="+", help="NAME=PATH overrides (depth, policy_l20, policy_l30, policy, "
-                     "policy_true_l20, collision_rl, collision_straight)")
+    rep.add_argument("--weights", nargs="+", help="NAME=PATH overrides; NAME is a shipped weights file's stem "
+                     "(depth, policy, policy_l20, collision_rl, collision_rl_4frame, ...: src/monoavoid/weights/)")
     rep.set_defaults(func=_reproduce)
 
     collect = sub.add_parser("collect-collision", help="fly a pilot without predictor; store features, actions, collisions")

@@ -31,7 +31,11 @@ class HybridPilot:
     """`act(obs)` returns the action to fly; `in_contingency` says who flies it (the env's timeout needs it)."""
 
     def __init__(self, nominal: Pilot, predictor: CollisionPredictor, contingency: ContingencyPolicy,
-                 threshold: float = 0.5, max_contingency_steps: int = 150) -> None:
+                 threshold: float = 0.5, max_contingency_steps: int = 150, fresh_history_at_handback: bool = False) -> None:
+        """`fresh_history_at_handback`: at each hand-back, a predictor that remembers earlier frames (`reset()`)
+        forgets the contingency's flight, so its first decision reads the frame of the hand-back alone (standing in
+        for the earlier ones, as at an episode's start). Frames of an obstacle the expert has just cleared otherwise
+        keep the alarm up and the controllers hand over every few steps."""
         if not 0.0 <= threshold <= 1.0:
             raise ValueError(f"threshold must lie in [0, 1], got {threshold}")
         self.nominal = nominal
@@ -39,6 +43,7 @@ class HybridPilot:
         self.contingency = contingency
         self.threshold = threshold
         self.max_contingency_steps = max_contingency_steps
+        self.fresh_history_at_handback = fresh_history_at_handback
         self.log = StepLog()
         self.in_contingency = False
         self._contingency_steps = 0
@@ -75,4 +80,6 @@ class HybridPilot:
         self.log.probability.append(p)
         if self.contingency.finished or self._contingency_steps >= self.max_contingency_steps:
             self.in_contingency = False  # the nominal pilot flies the next step
+            if self.fresh_history_at_handback and hasattr(self.predictor, "reset"):
+                self.predictor.reset()
         return action

@@ -41,6 +41,8 @@ class SystemConfig:
     policy sidecar's value, 0 if it has none; 0 = plain argmax)."""
     collision_weights: str | None = None
     """Collision predictor weights (default: the shipped one for the nominal pilot)."""
+    fresh_history_at_handback: bool = False
+    """A predictor with earlier frames forgets them at each hand-back (HybridPilot says why)."""
 
     def __post_init__(self) -> None:
         if self.system not in SYSTEMS:
@@ -93,8 +95,9 @@ def build_pilot(config: SystemConfig, env_config: EnvConfig | None = None) -> Pi
         return HybridPilot(StraightPilot(), _trigger(config, env_config, key, "straight"), AStarPlanner(env_config, key),
                            config.threshold)
     if config.system == "hybrid-expert":
-        return HybridPilot(_rl_pilot(config, key), _trigger(config, env_config, key, "rl"), expert, config.threshold)
+        return HybridPilot(_rl_pilot(config, key), _trigger(config, env_config, key, "rl"), expert, config.threshold,
+                           fresh_history_at_handback=config.fresh_history_at_handback)
     if config.system == "hybrid-astar":
         return HybridPilot(_rl_pilot(config, key), _trigger(config, env_config, key, "rl"), AStarPlanner(env_config, key),
-                           config.threshold)
+                           config.threshold, fresh_history_at_handback=config.fresh_history_at_handback)
     raise ValueError(f"system {config.system!r} is not buildable")

@@ -64,6 +64,36 @@ def test_evaluate_rejects_unknown_system(capsys):
     assert "unknown system 'teleport'" in capsys.readouterr().err
 
 
+def test_workers_of_a_killed_evaluation_stop(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    csv_path = tmp_path / "straight.csv"
+    parent = subprocess.Popen([sys.executable, "-m", "monoavoid.cli", "evaluate", "--system", "straight", "--depth", "true",
+                               "--episodes", "500", "--workers", "2", "--csv", str(csv_path)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while not (csv_path.exists() and len(csv_path.read_text().splitlines()) > 3):
+            assert time.monotonic() < deadline and parent.poll() is None, "the evaluation never got going"
+            time.sleep(0.5)
+        children = [int(p) for p in subprocess.run(["pgrep", "-P", str(parent.pid)], capture_output=True, text=True).stdout.split()]
+        assert children, "no worker processes found"
+    finally:
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait()
+    deadline = time.monotonic() + 30
+    while any(os.path.exists(f"/proc/{pid}") for pid in children) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    alive = [pid for pid in children if os.path.exists(f"/proc/{pid}")]
+    for pid in alive:
+        os.kill(pid, signal.SIGKILL)
+    assert not alive, f"workers {alive} kept flying the queued courses after their evaluation was killed"
+
+
 def test_evaluate_reruns_an_episode_whose_worker_died(tmp_path, monkeypatch, capsys):
     marker = tmp_path / "crashed"
     monkeypatch.setenv("MONOAVOID_CRASH_ONCE", f"6:{marker}")  # the worker dies as it starts course 6

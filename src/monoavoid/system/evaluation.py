@@ -110,11 +110,14 @@ def _worker(config: SystemConfig, tasks: mp.Queue, results: mp.Queue) -> None:
     pilot = build_pilot(config, env.unwrapped.config)
     parent = mp.parent_process()
     while True:
+        # Checked before every episode, not only when the queue is empty: every seed is queued up front, so a
+        # worker whose evaluation was killed would otherwise fly the rest of them as an orphan (measured: two
+        # orphans kept both cores busy for 35 minutes after a 1000-course evaluation was killed).
+        if parent is not None and not parent.is_alive():
+            break
         try:
             seed = tasks.get(timeout=5)
         except queue.Empty:
-            if parent is not None and not parent.is_alive():
-                break  # the evaluation was killed: do not linger as an orphan
             continue
         if seed is None:
             break

@@ -2,7 +2,8 @@
 
 Cross entropy; every batch holds 25 % positive and 75 % negative frames (the paper's sampling); a held-out
 set of whole episodes (never single frames) picks the best checkpoint by the paper-protocol F1 (or, with
-`select_by="average_precision"`, by average precision on the natural class balance). Checkpoints (network, optimiser, counters) are written atomically and resume after a kill.
+`select_by="average_precision"`, by average precision on the natural class balance). Checkpoints (network,
+optimiser, counters) are written atomically and resume after a kill.
 """
 
 from __future__ import annotations
@@ -17,11 +18,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from monoavoid.policy.features import mirror_permutation
 from monoavoid.safety.collection import SOURCE_SHIFT, CollisionData, load_collision_data
 from monoavoid.safety.history import check_history, stacked_features
 from monoavoid.safety.metrics import natural_balance, paper_protocol
 from monoavoid.safety.network import CollisionNet
-from monoavoid.policy.features import mirror_permutation
 from monoavoid.sim.actions import MIRRORED_PAPER_ACTION
 from monoavoid.weights_io import atomic_write_text, git_revision, load_tensors, optimizer_tensors, restore_optimizer, save_tensors
 
@@ -54,8 +55,9 @@ class TrainCollisionConfig:
     """Earlier frames the network also reads, in steps before the current one (safety/history.py);
     () is the paper's single-frame network."""
     cosine: bool = False
-    """Anneal the learning rate to zero over `batches` (cosine) instead of holding it constant: the validation
-    figures of the last checkpoints stop swinging with each batch, so the kept best is less a lucky draw."""
+    """Anneal the learning rate to zero over `batches` (cosine) instead of holding it constant. Measured worse
+    here (README, "Collision predictor"): the converged network over-fits the few positive frames; the
+    constant-rate checkpoint kept early generalises better."""
     mirror: bool = False
     """Mirror a random half of every batch (y -> -y: depth columns reversed, lateral/roll/yaw signs flipped,
     LEFT and RIGHT swapped; policy/features.py). The course is left-right symmetric in distribution."""

@@ -34,8 +34,9 @@ class HybridPilot:
                  threshold: float = 0.5, max_contingency_steps: int = 150, fresh_history_at_handback: bool = False) -> None:
         """`fresh_history_at_handback`: at each hand-back, a predictor that remembers earlier frames (`reset()`)
         forgets the contingency's flight, so its first decision reads the frame of the hand-back alone (standing in
-        for the earlier ones, as at an episode's start). Frames of an obstacle the expert has just cleared otherwise
-        keep the alarm up and the controllers hand over every few steps."""
+        for the earlier ones, as at an episode's start). An experiment, off by default: meant to keep frames of
+        the contingency's manoeuvre (unlike the predictor's RL-only training data) out of its decisions, it did
+        not lower collisions on validation courses (README, "Hybrid system")."""
         if not 0.0 <= threshold <= 1.0:
             raise ValueError(f"threshold must lie in [0, 1], got {threshold}")
         self.nominal = nominal

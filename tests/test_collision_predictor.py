@@ -208,3 +208,52 @@ def test_mirror_augmentation_teaches_the_mirror_image_of_a_danger(tmp_path):
         net = load_net(out / "best.safetensors")
         probabilities[mirror] = float(net.collision_probability(mirrored, forward)[0])
     assert probabilities[True] > 0.9 > 0.5 > probabilities[False], probabilities
+
+
+def test_ensemble_probability_is_the_members_mean():
+    import torch
+
+    from monoavoid.safety.network import CollisionEnsemble
+
+    torch.manual_seed(0)
+    ensemble = CollisionEnsemble(3, history=(10,))
+    features, actions = torch.randn(5, 320), torch.tensor([0, 1, 2, 3, 1])
+    members = torch.stack([m.collision_probability(features, actions) for m in ensemble.members])
+    assert not torch.allclose(members[0], members[1])  # independently initialised
+    assert torch.allclose(ensemble.collision_probability(features, actions), members.mean(0))
+    with torch.no_grad():
+        assert torch.allclose(torch.softmax(ensemble(features, actions), 1)[:, 1], members.mean(0), atol=1e-6)
+    with pytest.raises(ValueError, match=">= 2 members"):
+        CollisionEnsemble(1)
+
+
+def test_ensemble_training_shares_one_split_saves_every_member_and_resumes(tmp_path):
+    import json
+
+    from monoavoid.safety.collection import load_collision_data
+    from monoavoid.safety.evaluation import evaluate_collision
+    from monoavoid.safety.network import CollisionEnsemble
+    from monoavoid.safety.predictor import load_collision_net
+    from monoavoid.safety.training import TrainCollisionConfig, train_collision
+
+    _synthetic_shards(tmp_path / "data")
+    config = TrainCollisionConfig(data=(str(tmp_path / "data"),), out_dir=str(tmp_path / "run"), batches=200,
+                                  eval_every=100, val_fraction=0.25, history=(5,), members=2, seed=7)
+    summary = train_collision(config)
+    assert [m["seed"] for m in summary["members"]] == [7, 8]
+    assert summary["members"][0]["data"] == summary["members"][1]["data"] == summary["data"]  # one split
+    net, sidecar = load_collision_net(tmp_path / "run" / "best.safetensors")
+    assert isinstance(net, CollisionEnsemble) and len(net.members) == 2 and net.history == (5,)
+    first, second = (m.state[0].weight for m in net.members)
+    assert not first.allclose(second)
+    assert sidecar["members"] == 2 and len(sidecar["member_validation"]) == 2
+    assert 0 <= sidecar["validation"]["val_protocol_f1"] <= 1
+    figures, _ = evaluate_collision(net, load_collision_data(tmp_path / "data"), batches=200)
+    assert figures["recall"] > 0.9 and figures["natural"]["auroc"] > 0.95
+    # A rerun finds both members finished: nothing is retrained, the same ensemble comes back.
+    member_checkpoint = tmp_path / "run" / "member_1" / "checkpoint.safetensors"
+    before = member_checkpoint.stat().st_mtime_ns
+    again = train_collision(config)
+    assert member_checkpoint.stat().st_mtime_ns == before
+    assert again["validation"] == summary["validation"]
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["best_batches"] == summary["best_batches"]

@@ -126,11 +126,17 @@ def _plot_episodes(args: argparse.Namespace) -> int:
 
 
 def _train_policy(args: argparse.Namespace) -> int:
+    from monoavoid.policy.agent import RainbowConfig
     from monoavoid.policy.training import TrainPolicyConfig, train_policy
+
+    if args.lr is not None and not args.lr > 0:
+        raise ValueError(f"--lr must be > 0 (e.g. 1e-4), got {args.lr}")
+    rainbow = RainbowConfig() if args.lr is None else RainbowConfig(learning_rate=args.lr)
 
     config = TrainPolicyConfig(depth=args.depth, penalty_schedule=args.penalty_schedule, out_dir=args.out, envs=args.envs,
                                seed=args.seed, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                               max_steps=args.steps, init_weights=args.init_weights)
+                               max_steps=args.steps, init_weights=args.init_weights,
+                               rainbow=rainbow)
     summary = train_policy(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps")}, indent=2))
     return 0
@@ -172,7 +178,8 @@ def _train_collision(args: argparse.Namespace) -> int:
     config = TrainCollisionConfig(data=tuple(args.data), train_only=tuple(args.train_only or ()), out_dir=args.out,
                                   batches=args.batches, lr=args.lr, seed=args.seed, eval_every=args.eval_every,
                                   history=_history(args.history), select_by=args.select_by,
-                                  mirror=args.mirror, cosine=args.cosine, batch_size=args.batch_size)
+                                  mirror=args.mirror, cosine=args.cosine, batch_size=args.batch_size,
+                                  members=args.members)
     summary = train_collision(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("data", "best_score", "best_batches", "wall_s")}, indent=2))
     if args.export:
@@ -345,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     policy.add_argument("--eval-every", type=int, default=10_000)
     policy.add_argument("--eval-episodes", type=int, default=20)
     policy.add_argument("--init-weights", help="start from these policy weights (fine-tune, e.g. a shipped policy) instead of from scratch")
+    policy.add_argument("--lr", type=float, help="Adam learning rate (default: RainbowConfig's 5e-4; lower for a fine-tune)")
     policy.set_defaults(func=_train_policy)
 
     export_p = sub.add_parser("export-policy", help="copy a stage's best Rainbow policy (+ sidecar) to the shipped place")
@@ -402,6 +410,9 @@ def build_parser() -> argparse.ArgumentParser:
     train_c.add_argument("--batch-size", type=int, default=64, help="frames per batch (25 %% of them positive)")
     train_c.add_argument("--mirror", action="store_true",
                          help="mirror a random half of each batch (left-right reflection of the course; doubles the data)")
+    train_c.add_argument("--members", type=int, default=1,
+                         help="train an ensemble of this many networks (seeds SEED, SEED+1, ...; one validation split) "
+                              "whose probabilities are averaged; 1: a single network")
     train_c.add_argument("--export", help="also copy the best weights (+ sidecar) here, e.g. src/monoavoid/weights/collision_rl.safetensors")
     train_c.set_defaults(func=_train_collision)
 

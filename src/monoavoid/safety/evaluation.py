@@ -13,17 +13,17 @@ import numpy as np
 
 from monoavoid.safety.collection import CollisionData
 from monoavoid.safety.metrics import alarm_statistics, natural_balance, paper_protocol, reliability
-from monoavoid.safety.network import CollisionNet
+from monoavoid.safety.network import AnyCollisionNet
 from monoavoid.safety.training import network_inputs, predict
 
 
-def load_net(weights: str | Path) -> CollisionNet:
+def load_net(weights: str | Path) -> AnyCollisionNet:
     from monoavoid.safety.predictor import load_collision_net
 
     return load_collision_net(weights)[0]
 
 
-def evaluate_collision(net: CollisionNet, data: CollisionData, seed: int = 0, batches: int = 25_000,
+def evaluate_collision(net: AnyCollisionNet, data: CollisionData, seed: int = 0, batches: int = 25_000,
                        threshold: float = 0.5) -> tuple[dict, np.ndarray]:
     """Figures of `net` on `data`; returns (figures, per-frame probabilities)."""
     p = predict(net, network_inputs(net, data), data.actions)

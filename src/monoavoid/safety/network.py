@@ -6,7 +6,8 @@ with the one-hot of the action the pilot intends (32 + 4), -> 32 -> 32 -> 32 (Le
 (no collision, collision); softmax gives P(collision within the next 10 steps).
 
 `history` (default empty: the paper's network) widens the input to the current and earlier frames
-(safety/history.py says why)."""
+(safety/history.py says why). `CollisionEnsemble` averages the probabilities of several such networks trained
+from different initialisations on the same data."""
 
 from __future__ import annotations
 
@@ -46,3 +47,30 @@ class CollisionNet(nn.Module):
     @torch.no_grad()
     def collision_probability(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return torch.softmax(self(features, action), dim=1)[:, 1]
+
+
+class CollisionEnsemble(nn.Module):
+    """Several CollisionNets with one history; P(collision) is the mean of the members' probabilities.
+
+    Averaging independently initialised members cancels part of each one's idiosyncratic false alarms
+    (README, "Collision predictor": members 0.949-0.959 F1 on fresh courses, their average higher)."""
+
+    def __init__(self, members: int, history: tuple[int, ...] = ()) -> None:
+        super().__init__()
+        if members < 2:
+            raise ValueError(f"an ensemble needs >= 2 members, got {members}")
+        self.members = nn.ModuleList(CollisionNet(history=history) for _ in range(members))
+        self.history = self.members[0].history
+
+    def forward(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Logits [B, 2] whose softmax is the members' mean (no collision, collision) probabilities."""
+        mean = torch.stack([torch.softmax(m(features, action), dim=1) for m in self.members]).mean(dim=0)
+        return torch.log(mean.clamp_min(1e-12))
+
+    @torch.no_grad()
+    def collision_probability(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return torch.stack([m.collision_probability(features, action) for m in self.members]).mean(dim=0)
+
+
+AnyCollisionNet = CollisionNet | CollisionEnsemble
+"""What `load_collision_net` returns; both have `history` and `collision_probability(features, action)`."""

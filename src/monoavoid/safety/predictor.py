@@ -10,7 +10,7 @@ import torch
 
 from monoavoid.policy.features import feature_vector
 from monoavoid.safety.history import FrameHistory
-from monoavoid.safety.network import CollisionNet
+from monoavoid.safety.network import CollisionEnsemble, CollisionNet
 from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.weights_io import WeightsError, load_tensors
 
@@ -26,15 +26,17 @@ def shipped_collision_weights(pilot: str) -> Path:
     return Path(str(resources.files("monoavoid") / "weights" / f"{SHIPPED[pilot]}.safetensors"))
 
 
-def load_collision_net(weights: str | Path) -> tuple[CollisionNet, dict]:
-    """A trained CollisionNet (in eval mode, with the history its sidecar names) and its sidecar."""
+def load_collision_net(weights: str | Path) -> tuple[CollisionNet | CollisionEnsemble, dict]:
+    """A trained CollisionNet, or a CollisionEnsemble where the sidecar names `members` (in eval mode, with the
+    history its sidecar names), and its sidecar."""
     tensors, sidecar = load_tensors(weights, TRAIN_COMMAND)
+    history = tuple(sidecar.get("history", ()))
     try:
-        net = CollisionNet(history=tuple(sidecar.get("history", ())))
+        net = CollisionEnsemble(int(sidecar["members"]), history) if "members" in sidecar else CollisionNet(history=history)
         net.load_state_dict(tensors)
     except (RuntimeError, ValueError) as error:
-        raise WeightsError(f"weights file {weights} is not a CollisionNet with the history its sidecar names "
-                           f"({error}); remake it with `{TRAIN_COMMAND}`") from error
+        raise WeightsError(f"weights file {weights} is not a collision predictor with the history and members its "
+                           f"sidecar names ({error}); remake it with `{TRAIN_COMMAND}`") from error
     return net.eval(), sidecar
 
 

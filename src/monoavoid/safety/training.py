@@ -3,7 +3,8 @@
 Cross entropy; every batch holds 25 % positive and 75 % negative frames (the paper's sampling); a held-out
 set of whole episodes (never single frames) picks the best checkpoint by the paper-protocol F1 (or, with
 `select_by="average_precision"`, by average precision on the natural class balance). Checkpoints (network,
-optimiser, counters) are written atomically and resume after a kill.
+optimiser, counters) are written atomically and resume after a kill. `members` > 1 trains an ensemble: that
+many networks from different seeds on one validation split, averaged.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from monoavoid.policy.features import mirror_permutation
 from monoavoid.safety.collection import SOURCE_SHIFT, CollisionData, load_collision_data
 from monoavoid.safety.history import check_history, stacked_features
 from monoavoid.safety.metrics import natural_balance, paper_protocol
-from monoavoid.safety.network import CollisionNet
+from monoavoid.safety.network import AnyCollisionNet, CollisionEnsemble, CollisionNet
 from monoavoid.sim.actions import MIRRORED_PAPER_ACTION
 from monoavoid.weights_io import atomic_write_text, git_revision, load_tensors, optimizer_tensors, restore_optimizer, save_tensors
 
@@ -61,9 +62,14 @@ class TrainCollisionConfig:
     mirror: bool = False
     """Mirror a random half of every batch (y -> -y: depth columns reversed, lateral/roll/yaw signs flipped,
     LEFT and RIGHT swapped; policy/features.py). The course is left-right symmetric in distribution."""
+    members: int = 1
+    """1: one network. More: an ensemble of that many, initialised and batched with seeds seed, seed+1, ... and
+    validated on the one split of `seed`; their probabilities are averaged (network.CollisionEnsemble)."""
     notes: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if self.members < 1:
+            raise ValueError(f"members must be >= 1, got {self.members}")
         if not 0 < self.positive_fraction < 1:
             raise ValueError(f"positive_fraction must lie in (0, 1), got {self.positive_fraction}")
         if not 0 < self.val_fraction < 1:
@@ -84,12 +90,12 @@ def split_by_episode(data: CollisionData, val_fraction: float, seed: int) -> tup
     return ~val, val
 
 
-def network_inputs(net: CollisionNet, data: CollisionData) -> np.ndarray:
+def network_inputs(net: AnyCollisionNet, data: CollisionData) -> np.ndarray:
     """The frames of `data` as `net` reads them: with its earlier frames stacked on (none for the paper's net)."""
     return stacked_features(data.features, data.step, net.history)
 
 
-def predict(net: CollisionNet, features: np.ndarray, actions: np.ndarray, batch: int = 8192) -> np.ndarray:
+def predict(net: AnyCollisionNet, features: np.ndarray, actions: np.ndarray, batch: int = 8192) -> np.ndarray:
     """P(collision) per frame; `features` as `network_inputs` gives them."""
     net.eval()
     out = []
@@ -117,24 +123,77 @@ class _BatchMirror:
 
 
 def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None] | None = None) -> dict:
-    from torch.utils.tensorboard import SummaryWriter
-
-    torch.manual_seed(config.seed)
-    out = Path(config.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    """Train the predictor (or, with `members` > 1, an ensemble) under `config.out_dir`; returns the summary."""
     data = load_collision_data(*config.data, *config.train_only)
+    if config.members == 1:
+        return _train_member(config, data, Path(config.out_dir), config.seed, progress)
+    return _train_ensemble(config, data, progress)
+
+
+def _split(config: TrainCollisionConfig, data: CollisionData) -> tuple[CollisionData, CollisionData, dict]:
+    """Training and validation frames (validation: whole episodes of `data`, never of `train_only`) and sizes."""
     own = data.episode < (len(config.data) << SOURCE_SHIFT)  # episodes of `data`, not of `train_only`
-    train_mask, val_mask = split_by_episode(data.subset(own), config.val_fraction, config.seed)
+    _, val_mask = split_by_episode(data.subset(own), config.val_fraction, config.seed)
     val = data.subset(own).subset(val_mask)
     train = data.subset(~np.isin(data.episode, val.episode))
-    pos, neg = np.flatnonzero(train.labels), np.flatnonzero(~train.labels)
-    if len(pos) == 0 or not val.labels.any():
-        raise ValueError(f"{', '.join(config.data)}: {len(pos)} positive training frames and {int(val.labels.sum())} "
-                         "positive validation frames; collect more episodes (or a pilot that collides more)")
+    if not train.labels.any() or not val.labels.any():
+        raise ValueError(f"{', '.join(config.data)}: {int(train.labels.sum())} positive training frames and "
+                         f"{int(val.labels.sum())} positive validation frames; collect more episodes (or a pilot "
+                         "that collides more)")
     sizes = {"frames": int(len(data.labels)), "positive_frames": int(data.labels.sum()), "episodes": data.episodes,
-             "train_frames": int(len(train.labels)), "train_positive_frames": int(len(pos)),
+             "train_frames": int(len(train.labels)), "train_positive_frames": int(train.labels.sum()),
              "val_frames": int(len(val.labels)), "val_positive_frames": int(val.labels.sum()),
              "val_episodes": val.episodes}
+    return train, val, sizes
+
+
+def _validation_entry(p: np.ndarray, val: CollisionData, seed: int) -> dict:
+    natural = natural_balance(p, val.labels)
+    protocol = paper_protocol(p, val.labels, batches=2_000, seed=seed)
+    return {"val_loss": natural["cross_entropy"], "val_ap": natural["average_precision"],
+            "val_auroc": natural["auroc"], "val_recall": natural["recall"], "val_precision": natural["precision"],
+            "val_protocol_f1": protocol["f1"], "val_protocol_recall": protocol["recall"]}
+
+
+def _train_ensemble(config: TrainCollisionConfig, data: CollisionData, progress: Callable[[str], None] | None) -> dict:
+    """Members k = 0..members-1 in OUT/member_k, initialised and batched with seed + k, all on the one validation
+    split of `seed`; OUT/best.safetensors holds every member's best network. A finished member is not retrained."""
+    out = Path(config.out_dir)
+    summaries = []
+    for k in range(config.members):
+        if progress:
+            progress(f"ensemble member {k + 1} of {config.members} (seed {config.seed + k})")
+        summaries.append(_train_member(config, data, out / f"member_{k}", config.seed + k, progress))
+    ensemble = CollisionEnsemble(config.members, config.history)
+    for member, k in zip(ensemble.members, range(config.members)):
+        tensors, _ = load_tensors(out / f"member_{k}" / "best.safetensors", f"monoavoid train-collision --out {out}")
+        member.load_state_dict(tensors)
+    _, val, sizes = _split(config, data)
+    # Optimistic: each member's checkpoint was kept on this same validation set.
+    entry = _validation_entry(predict(ensemble, network_inputs(ensemble, val), val.actions), val, config.seed)
+    member_validation = [s["history"][[h["batches"] for h in s["history"]].index(s["best_batches"])] for s in summaries]
+    save_tensors(out / "best.safetensors", ensemble.state_dict(), {
+        "config": asdict(config), "history": list(config.history), "members": config.members, "data": sizes,
+        "validation": entry, "member_validation": member_validation, "git_revision": git_revision()})
+    if progress:
+        progress(f"ensemble of {config.members}: val AP {entry['val_ap']:.3f}, protocol F1 {entry['val_protocol_f1']:.3f}")
+    summary = {"config": asdict(config), "data": sizes, "batches": config.batches,
+               "wall_s": sum(s["wall_s"] for s in summaries), "best_score": entry[SELECT_BY[config.select_by]],
+               "best_batches": [s["best_batches"] for s in summaries], "validation": entry,
+               "members": summaries, "git_revision": git_revision()}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    return summary
+
+
+def _train_member(config: TrainCollisionConfig, data: CollisionData, out: Path, seed: int,
+                  progress: Callable[[str], None] | None) -> dict:
+    """One network in `out`: initialised and batched with `seed`, validated on the split of `config.seed`."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    torch.manual_seed(seed)
+    out.mkdir(parents=True, exist_ok=True)
+    train, val, sizes = _split(config, data)
+    pos, neg = np.flatnonzero(train.labels), np.flatnonzero(~train.labels)
     log.info("data: %s", sizes)
     net = CollisionNet(history=config.history)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
@@ -147,7 +206,7 @@ def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None
         state = meta["state"]
         state.setdefault("best_score", state.pop("best_ap", -1.0))  # checkpoints from before select_by
         log.info("resumed at batch %d", state["batches"])
-    rng = np.random.default_rng([config.seed, state["batches"]])
+    rng = np.random.default_rng([seed, state["batches"]])
     n_pos = max(1, int(round(config.batch_size * config.positive_fraction)))
     n_neg = config.batch_size - n_pos
     features, actions = torch.from_numpy(network_inputs(net, train)), torch.from_numpy(train.actions)
@@ -173,12 +232,7 @@ def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None
         if state["batches"] % 100 == 0:
             writer.add_scalar("train/loss", loss.item(), state["batches"])
         if state["batches"] % config.eval_every == 0 or state["batches"] == config.batches:
-            p = predict(net, val_features, val.actions)
-            natural = natural_balance(p, val.labels)
-            protocol = paper_protocol(p, val.labels, batches=2_000, seed=config.seed)
-            entry = {"batches": state["batches"], "val_loss": natural["cross_entropy"], "val_ap": natural["average_precision"],
-                     "val_auroc": natural["auroc"], "val_recall": natural["recall"], "val_precision": natural["precision"],
-                     "val_protocol_f1": protocol["f1"], "val_protocol_recall": protocol["recall"]}
+            entry = {"batches": state["batches"], **_validation_entry(predict(net, val_features, val.actions), val, config.seed)}
             state["history"].append(entry)
             for key, value in entry.items():
                 if key != "batches":
@@ -189,7 +243,8 @@ def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None
                 state["best_score"] = entry[SELECT_BY[config.select_by]]
                 state["best_batches"] = state["batches"]
                 save_tensors(out / "best.safetensors", net.state_dict(), {
-                    "config": asdict(config), "history": list(config.history), "data": sizes, "validation": entry, "git_revision": git_revision()})
+                    "config": asdict(config), "history": list(config.history), "seed": seed, "data": sizes, "validation": entry,
+                    "git_revision": git_revision()})
             opt_tensors, opt_meta = optimizer_tensors(optimizer)
             save_tensors(checkpoint, {**{f"net.{k}": v for k, v in net.state_dict().items()}, **opt_tensors},
                          {"config": asdict(config), "optimizer": opt_meta, "state": state})
@@ -199,7 +254,7 @@ def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None
             if progress:
                 progress(message)
     writer.close()
-    summary = {"config": asdict(config), "data": sizes, **{k: state[k] for k in ("batches", "wall_s", "best_score", "best_batches")},
+    summary = {"config": asdict(config), "seed": seed, "data": sizes, **{k: state[k] for k in ("batches", "wall_s", "best_score", "best_batches")},
                "history": state["history"], "git_revision": git_revision()}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     return summary

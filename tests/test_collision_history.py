@@ -80,6 +80,27 @@ def test_weights_carry_their_history(tmp_path):
     np.testing.assert_allclose(got, expected[1:], rtol=1e-5)
 
 
+def test_ensemble_weights_load_and_fly_as_the_members_mean(tmp_path):
+    from monoavoid.safety.network import CollisionEnsemble
+    from monoavoid.safety.predictor import LearnedPredictor
+    from monoavoid.weights_io import WeightsError, save_tensors
+
+    torch.manual_seed(0)
+    ensemble = CollisionEnsemble(2, history=(1,))
+    save_tensors(tmp_path / "e.safetensors", ensemble.state_dict(), {"history": [1], "members": 2})
+    save_tensors(tmp_path / "three.safetensors", ensemble.state_dict(), {"history": [1], "members": 3})
+    with pytest.raises(WeightsError, match="members"):
+        LearnedPredictor(tmp_path / "three.safetensors", depth_key="depth")
+    predictor = LearnedPredictor(tmp_path / "e.safetensors", depth_key="depth")
+    obs = {"depth": np.full((9, 16), 4.0, np.float32), "kinematics": np.zeros(16, np.float32)}
+    from monoavoid.policy.features import feature_vector
+
+    frame = torch.from_numpy(np.concatenate([feature_vector(obs["depth"], obs["kinematics"])] * 2))[None]
+    members = [float(m.collision_probability(frame, torch.tensor([1]))[0]) for m in ensemble.members]
+    predictor.reset()
+    assert predictor.probability(obs, np.array([0.75, 0.0, 0.0], np.float32)) == pytest.approx(np.mean(members), rel=1e-5)
+
+
 @pytest.mark.parametrize("fresh_at_handback", [False, True])
 def test_hybrid_feeds_the_predictor_every_step_and_resets_it(fresh_at_handback):
     from monoavoid.system.hybrid import HybridPilot
@@ -134,5 +155,7 @@ def test_shipped_predictors_name_their_history():
     root = resources.files("monoavoid") / "weights"
     assert load_collision_net(root / "collision_rl_3frame.safetensors")[0].history == (10, 20)
     assert load_collision_net(root / "collision_rl_4frame.safetensors")[0].history == (5, 10, 20)
+    ensemble, sidecar = load_collision_net(root / "collision_rl_ensemble.safetensors")
+    assert len(ensemble.members) == sidecar["members"] == 6 and ensemble.history == (5, 10, 20)
     for single in ("collision_rl", "collision_rl_paper", "collision_straight"):  # Table 4's single frame
         assert load_collision_net(root / f"{single}.safetensors")[0].history == ()

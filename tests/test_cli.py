@@ -27,12 +27,16 @@ def test_demo_of_expert_only_shows_the_contingency_taking_over(tmp_path):
 
 def test_benchmark_writes_json(tmp_path):
     out = tmp_path / "bench.json"
-    assert main(["benchmark", "--json", str(out), "--steps", "5", "--resets", "12", "--plans", "3", "--all-cores"]) == 0
+    assert main(["benchmark", "--json", str(out), "--steps", "5", "--resets", "12", "--plans", "3", "--predictor-steps", "3",
+                 "--all-cores"]) == 0
     figures = json.loads(out.read_text())["env"]
     assert figures["env_steps_per_s"] > 0 and figures["reset_ms_median"] > 0
     assert figures["rss_growth_mb"] is not None
     planner = json.loads(out.read_text())["planner"]
     assert planner["astar_plans"] == 3 and planner["astar_plan_ms_median"] > 0
+    predictor = json.loads(out.read_text())["collision_predictor"]
+    assert set(predictor) == {"collision_rl_ms_per_step", "collision_rl_4frame_ms_per_step", "collision_rl_ensemble_ms_per_step"}
+    assert all(ms > 0 for ms in predictor.values())
 
 
 

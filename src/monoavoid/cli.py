@@ -27,7 +27,8 @@ def _benchmark(args: argparse.Namespace) -> int:
     from monoavoid.system.benchmark import BenchmarkConfig, run_benchmark
 
     results = run_benchmark(
-        BenchmarkConfig(steps=args.steps, resets=args.resets, one_core=not args.all_cores, plans=args.plans),
+        BenchmarkConfig(steps=args.steps, resets=args.resets, one_core=not args.all_cores, plans=args.plans,
+                        predictor_steps=args.predictor_steps),
         json_path=args.json, training=args.training, evaluation=args.evaluation,
     )
     print(json.dumps(results, indent=2))
@@ -272,6 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--steps", type=int, default=300, help="env steps to time")
     bench.add_argument("--resets", type=int, default=300, help="resets to time and to measure memory over")
     bench.add_argument("--plans", type=int, default=200, help="A* planning calls to time")
+    bench.add_argument("--predictor-steps", type=int, default=500, help="collision-predictor steps to time per repeat")
     bench.add_argument("--all-cores", action="store_true", help="do not pin to one core")
     bench.add_argument("--training", action="store_true", help="also Rainbow training throughput, true and estimated depth (~3 min)")
     bench.add_argument("--evaluation", action="store_true", help="also hybrid-expert evaluation time per 1000 episodes (~2 min)")

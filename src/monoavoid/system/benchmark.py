@@ -11,6 +11,7 @@ import platform
 import resource
 import time
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import mujoco
@@ -31,6 +32,8 @@ class BenchmarkConfig:
     seed: int = 0
     plans: int = 200
     """A* planning calls timed."""
+    predictor_steps: int = 500
+    """Collision-predictor steps timed per repeat and shipped predictor."""
 
 
 def _rss_mb() -> float:
@@ -202,6 +205,40 @@ def machine_info(one_core: bool) -> dict:
     }
 
 
+PREDICTORS = ("collision_rl", "collision_rl_4frame", "collision_rl_ensemble")
+"""Shipped collision predictors timed per step: single frame, four frames, six four-frame networks."""
+
+
+def run_predictor_benchmark(steps: int = 500, repeats: int = 7) -> dict | None:
+    """One hybrid step of each shipped collision predictor (feature vector, history, forward pass), one thread."""
+    try:
+        import torch
+
+        from monoavoid.safety.predictor import LearnedPredictor
+    except ImportError:
+        return None
+    torch.set_num_threads(1)
+    root = Path(str(resources.files("monoavoid") / "weights"))
+    obs = {"depth_estimate": np.full((9, 16), 8.0, np.float32), "kinematics": np.zeros(16, np.float32)}
+    forward = np.array([0.75, 0.0, 0.0], np.float32)
+    out = {}
+    for name in PREDICTORS:
+        if not (root / f"{name}.safetensors").exists():
+            continue
+        predictor = LearnedPredictor(root / f"{name}.safetensors")
+        predictor.reset()
+        for _ in range(50):  # fill the history, warm up
+            predictor.probability(obs, forward)
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            for _ in range(steps):
+                predictor.probability(obs, forward)
+            times.append((time.perf_counter() - start) / steps)
+        out[f"{name}_ms_per_step"] = float(np.median(times) * 1e3)
+    return out
+
+
 def run_benchmark(config: BenchmarkConfig, json_path: str | Path | None = None, training: bool = False,
                   evaluation: bool = False) -> dict:
     results = {"machine": machine_info(config.one_core), "env": run_env_benchmark(config),
@@ -209,6 +246,9 @@ def run_benchmark(config: BenchmarkConfig, json_path: str | Path | None = None, 
     depth_net = run_depth_net_benchmark()
     if depth_net is not None:
         results["depth_net"] = depth_net
+    predictor = run_predictor_benchmark(steps=config.predictor_steps)
+    if predictor is not None:
+        results["collision_predictor"] = predictor
     if config.one_core and (training or evaluation):
         os.sched_setaffinity(0, range(os.cpu_count() or 1))  # these use every core
     if training:

@@ -37,6 +37,7 @@ def test_benchmark_writes_json(tmp_path):
     predictor = json.loads(out.read_text())["collision_predictor"]
     assert set(predictor) == {"collision_rl_ms_per_step", "collision_rl_4frame_ms_per_step", "collision_rl_ensemble_ms_per_step"}
     assert all(ms > 0 for ms in predictor.values())
+    assert main(["benchmark", "--predictor-steps", "0"]) == 2  # a clear message, not a ZeroDivisionError
 
 
 

@@ -89,7 +89,7 @@ def test_ensemble_weights_load_and_fly_as_the_members_mean(tmp_path):
     ensemble = CollisionEnsemble(2, history=(1,))
     save_tensors(tmp_path / "e.safetensors", ensemble.state_dict(), {"history": [1], "members": 2})
     save_tensors(tmp_path / "three.safetensors", ensemble.state_dict(), {"history": [1], "members": 3})
-    with pytest.raises(WeightsError, match="members"):
+    with pytest.raises(WeightsError, match=r"members\.2"):  # the third member the sidecar promises is missing
         LearnedPredictor(tmp_path / "three.safetensors", depth_key="depth")
     predictor = LearnedPredictor(tmp_path / "e.safetensors", depth_key="depth")
     obs = {"depth": np.full((9, 16), 4.0, np.float32), "kinematics": np.zeros(16, np.float32)}

@@ -240,8 +240,8 @@ def test_ensemble_training_shares_one_split_saves_every_member_and_resumes(tmp_p
     config = TrainCollisionConfig(data=(str(tmp_path / "data"),), out_dir=str(tmp_path / "run"), batches=200,
                                   eval_every=100, val_fraction=0.25, history=(5,), members=2, seed=7)
     summary = train_collision(config)
-    assert [m["seed"] for m in summary["members"]] == [7, 8]
-    assert summary["members"][0]["data"] == summary["members"][1]["data"] == summary["data"]  # one split
+    assert [m["seed"] for m in summary["member_summaries"]] == [7, 8]
+    assert summary["member_summaries"][0]["data"] == summary["member_summaries"][1]["data"] == summary["data"]  # one split
     net, sidecar = load_collision_net(tmp_path / "run" / "best.safetensors")
     assert isinstance(net, CollisionEnsemble) and len(net.members) == 2 and net.history == (5,)
     first, second = (m.state[0].weight for m in net.members)
@@ -257,3 +257,6 @@ def test_ensemble_training_shares_one_split_saves_every_member_and_resumes(tmp_p
     assert member_checkpoint.stat().st_mtime_ns == before
     assert again["validation"] == summary["validation"]
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["best_batches"] == summary["best_batches"]
+    # Members trained otherwise are not passed off as this ensemble's.
+    with pytest.raises(ValueError, match=r"other settings \(lr: 0.001 -> 0.0005\)"):
+        train_collision(TrainCollisionConfig(**{**config.__dict__, "lr": 5e-4}))

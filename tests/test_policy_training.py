@@ -35,8 +35,13 @@ def test_steps_budget_stops_mid_stage_and_resumes_there(tmp_path):
                                eval_every=1000, eval_episodes=1, checkpoint_every=1000, max_steps=40)
     first = train_policy(config)
     assert first["env_steps"] == 40 and first["stage"] == 0
-    rest = train_policy(TrainPolicyConfig(**{**config.__dict__, "max_steps": None}))
+    from monoavoid.policy.agent import RainbowConfig
+
+    lower = RainbowConfig(learning_rate=1e-4)  # a resumed run trains at the rate it is given, not the saved one
+    rest = train_policy(TrainPolicyConfig(**{**config.__dict__, "max_steps": None, "rainbow": lower}))
     assert rest["env_steps"] == 100 and rest["stage"] == 2
+    saved = json.loads((out / "checkpoint.json").read_text())["optimizer"]["param_groups"]
+    assert [group["lr"] for group in saved] == [1e-4]
 
 
 def test_a_stage_keeps_the_most_completing_then_the_shortest_evaluation():

@@ -196,6 +196,8 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         agent.online.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("online.")})
         agent.target.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("target.")})
         restore_optimizer(agent.optimizer, tensors, meta["optimizer"])
+        for group in agent.optimizer.param_groups:  # the configured rate, not the saved one (train-policy --lr)
+            group["lr"] = config.rainbow.learning_rate
         state = meta["state"]
         state.setdefault("best_score", [state.pop("best_completion", -1.0), NO_SCORE[1]])  # checkpoints before selection_score
         log.info("resumed at %d env steps (stage %d)", state["env_steps"], state["stage"])

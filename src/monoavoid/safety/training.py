@@ -165,7 +165,7 @@ def _train_ensemble(config: TrainCollisionConfig, data: CollisionData, progress:
             progress(f"ensemble member {k + 1} of {config.members} (seed {config.seed + k})")
         summaries.append(_train_member(config, data, out / f"member_{k}", config.seed + k, progress))
     ensemble = CollisionEnsemble(config.members, config.history)
-    for member, k in zip(ensemble.members, range(config.members)):
+    for k, member in enumerate(ensemble.members):
         tensors, _ = load_tensors(out / f"member_{k}" / "best.safetensors", f"monoavoid train-collision --out {out}")
         member.load_state_dict(tensors)
     _, val, sizes = _split(config, data)
@@ -180,9 +180,24 @@ def _train_ensemble(config: TrainCollisionConfig, data: CollisionData, progress:
     summary = {"config": asdict(config), "data": sizes, "batches": config.batches,
                "wall_s": sum(s["wall_s"] for s in summaries), "best_score": entry[SELECT_BY[config.select_by]],
                "best_batches": [s["best_batches"] for s in summaries], "validation": entry,
-               "members": summaries, "git_revision": git_revision()}
+               "member_summaries": summaries, "git_revision": git_revision()}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     return summary
+
+
+RESUMABLE_CHANGES = ("batches", "eval_every", "members", "out_dir", "notes")
+"""Settings a resumed run may change: how long it trains, how often it is evaluated, how many members, where it lives."""
+
+
+def _check_same_settings(saved: dict, config: TrainCollisionConfig, out: Path) -> None:
+    """ValueError naming the settings in which `config` differs from the checkpoint's (a resumed network, or an
+    ensemble member reused as finished, must have been trained with the settings the sidecar will record)."""
+    current = json.loads(json.dumps(asdict(config)))
+    changed = sorted(k for k in saved.keys() & current.keys() if k not in RESUMABLE_CHANGES and saved[k] != current[k])
+    if changed:
+        details = ", ".join(f"{k}: {saved[k]!r} -> {current[k]!r}" for k in changed)
+        raise ValueError(f"{out} holds a run trained with other settings ({details}); resume it with the same "
+                         "settings or train into a new --out")
 
 
 def _train_member(config: TrainCollisionConfig, data: CollisionData, out: Path, seed: int,
@@ -201,6 +216,7 @@ def _train_member(config: TrainCollisionConfig, data: CollisionData, out: Path, 
     checkpoint = out / "checkpoint.safetensors"
     if checkpoint.exists():
         tensors, meta = load_tensors(checkpoint, f"monoavoid train-collision --out {out}")
+        _check_same_settings(meta.get("config", {}), config, out)
         net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
         restore_optimizer(optimizer, tensors, meta["optimizer"])
         state = meta["state"]

@@ -35,6 +35,11 @@ class BenchmarkConfig:
     predictor_steps: int = 500
     """Collision-predictor steps timed per repeat and shipped predictor."""
 
+    def __post_init__(self) -> None:
+        for name in ("steps", "resets", "plans", "predictor_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"benchmark {name} must be >= 1 (e.g. --{name.replace('_', '-')} 100), got {getattr(self, name)}")
+
 
 def _rss_mb() -> float:
     with open("/proc/self/status") as status:

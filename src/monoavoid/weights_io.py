@@ -26,6 +26,13 @@ def atomic_write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def changed_settings(saved: dict[str, Any], current: dict[str, Any], may_change: tuple[str, ...] = ()) -> list[str]:
+    """The settings a resumed run would change: keys of both configs, other than `may_change`, whose values differ
+    (compared as JSON, so a tuple equals the list a checkpoint stored)."""
+    current = json.loads(json.dumps(current))
+    return sorted(k for k in saved.keys() & current.keys() if k not in may_change and saved[k] != current[k])
+
+
 def save_tensors(path: str | Path, tensors: dict[str, torch.Tensor], sidecar: dict[str, Any] | None = None) -> Path:
     """Write `tensors` to `path` (.safetensors) and, if given, `sidecar` to the .json beside it, atomically."""
     from safetensors.torch import save_file

@@ -20,6 +20,7 @@ from monoavoid.perception.metrics import depth_metrics
 from monoavoid.perception.network import MAX_DEPTH_M, DepthNet, denormalise_depth, normalise_depth, normalise_images
 from monoavoid.weights_io import (
     atomic_write_text,
+    changed_settings,
     git_revision,
     load_tensors,
     optimizer_tensors,
@@ -126,10 +127,8 @@ def train_depth(config: TrainDepthConfig, progress: Callable[[str], None] | None
     checkpoint = out / "checkpoint.safetensors"
     if checkpoint.exists():
         tensors, meta = load_tensors(checkpoint, f"monoavoid train-depth --out {out}")
-        resumable = {k: v for k, v in asdict(config).items() if k not in ("epochs", "patience", "threads")}
-        previous = {k: v for k, v in meta.get("config", {}).items() if k not in ("epochs", "patience", "threads")}
-        if previous != resumable:
-            changed = sorted(k for k in resumable if previous.get(k) != resumable[k])
+        changed = changed_settings(meta.get("config", {}), asdict(config), may_change=("epochs", "patience", "threads"))
+        if changed:
             raise ValueError(f"{checkpoint} was written with other settings ({', '.join(changed)}); "
                              "use a new --out or the same settings (only --epochs/--patience may change)")
         net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})

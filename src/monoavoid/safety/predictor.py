@@ -10,7 +10,7 @@ import torch
 
 from monoavoid.policy.features import feature_vector
 from monoavoid.safety.history import FrameHistory
-from monoavoid.safety.network import CollisionEnsemble, CollisionNet
+from monoavoid.safety.network import AnyCollisionNet, CollisionEnsemble, CollisionNet
 from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.weights_io import WeightsError, load_tensors
 
@@ -26,7 +26,7 @@ def shipped_collision_weights(pilot: str) -> Path:
     return Path(str(resources.files("monoavoid") / "weights" / f"{SHIPPED[pilot]}.safetensors"))
 
 
-def load_collision_net(weights: str | Path) -> tuple[CollisionNet | CollisionEnsemble, dict]:
+def load_collision_net(weights: str | Path) -> tuple[AnyCollisionNet, dict]:
     """A trained CollisionNet, or a CollisionEnsemble where the sidecar names `members` (in eval mode, with the
     history its sidecar names), and its sidecar."""
     tensors, sidecar = load_tensors(weights, TRAIN_COMMAND)

@@ -25,7 +25,8 @@ from monoavoid.safety.history import check_history, stacked_features
 from monoavoid.safety.metrics import natural_balance, paper_protocol
 from monoavoid.safety.network import AnyCollisionNet, CollisionEnsemble, CollisionNet
 from monoavoid.sim.actions import MIRRORED_PAPER_ACTION
-from monoavoid.weights_io import atomic_write_text, git_revision, load_tensors, optimizer_tensors, restore_optimizer, save_tensors
+from monoavoid.weights_io import (atomic_write_text, changed_settings, git_revision, load_tensors, optimizer_tensors,
+                                  restore_optimizer, save_tensors)
 
 log = logging.getLogger(__name__)
 
@@ -124,13 +125,17 @@ class _BatchMirror:
 
 def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None] | None = None) -> dict:
     """Train the predictor (or, with `members` > 1, an ensemble) under `config.out_dir`; returns the summary."""
-    data = load_collision_data(*config.data, *config.train_only)
+    split = _split(config, load_collision_data(*config.data, *config.train_only))
     if config.members == 1:
-        return _train_member(config, data, Path(config.out_dir), config.seed, progress)
-    return _train_ensemble(config, data, progress)
+        return _train_member(config, split, Path(config.out_dir), config.seed, progress)
+    return _train_ensemble(config, split, progress)
 
 
-def _split(config: TrainCollisionConfig, data: CollisionData) -> tuple[CollisionData, CollisionData, dict]:
+Split = tuple[CollisionData, CollisionData, dict]
+"""Training frames, validation frames and their sizes (`_split`), shared by every member of an ensemble."""
+
+
+def _split(config: TrainCollisionConfig, data: CollisionData) -> Split:
     """Training and validation frames (validation: whole episodes of `data`, never of `train_only`) and sizes."""
     own = data.episode < (len(config.data) << SOURCE_SHIFT)  # episodes of `data`, not of `train_only`
     _, val_mask = split_by_episode(data.subset(own), config.val_fraction, config.seed)
@@ -155,7 +160,7 @@ def _validation_entry(p: np.ndarray, val: CollisionData, seed: int) -> dict:
             "val_protocol_f1": protocol["f1"], "val_protocol_recall": protocol["recall"]}
 
 
-def _train_ensemble(config: TrainCollisionConfig, data: CollisionData, progress: Callable[[str], None] | None) -> dict:
+def _train_ensemble(config: TrainCollisionConfig, split: Split, progress: Callable[[str], None] | None) -> dict:
     """Members k = 0..members-1 in OUT/member_k, initialised and batched with seed + k, all on the one validation
     split of `seed`; OUT/best.safetensors holds every member's best network. A finished member is not retrained."""
     out = Path(config.out_dir)
@@ -163,15 +168,15 @@ def _train_ensemble(config: TrainCollisionConfig, data: CollisionData, progress:
     for k in range(config.members):
         if progress:
             progress(f"ensemble member {k + 1} of {config.members} (seed {config.seed + k})")
-        summaries.append(_train_member(config, data, out / f"member_{k}", config.seed + k, progress))
+        summaries.append(_train_member(config, split, out / f"member_{k}", config.seed + k, progress))
     ensemble = CollisionEnsemble(config.members, config.history)
     for k, member in enumerate(ensemble.members):
         tensors, _ = load_tensors(out / f"member_{k}" / "best.safetensors", f"monoavoid train-collision --out {out}")
         member.load_state_dict(tensors)
-    _, val, sizes = _split(config, data)
+    _, val, sizes = split
     # Optimistic: each member's checkpoint was kept on this same validation set.
     entry = _validation_entry(predict(ensemble, network_inputs(ensemble, val), val.actions), val, config.seed)
-    member_validation = [s["history"][[h["batches"] for h in s["history"]].index(s["best_batches"])] for s in summaries]
+    member_validation = [next(h for h in s["history"] if h["batches"] == s["best_batches"]) for s in summaries]
     save_tensors(out / "best.safetensors", ensemble.state_dict(), {
         "config": asdict(config), "history": list(config.history), "members": config.members, "data": sizes,
         "validation": entry, "member_validation": member_validation, "git_revision": git_revision()})
@@ -192,22 +197,22 @@ RESUMABLE_CHANGES = ("batches", "eval_every", "members", "out_dir", "notes")
 def _check_same_settings(saved: dict, config: TrainCollisionConfig, out: Path) -> None:
     """ValueError naming the settings in which `config` differs from the checkpoint's (a resumed network, or an
     ensemble member reused as finished, must have been trained with the settings the sidecar will record)."""
-    current = json.loads(json.dumps(asdict(config)))
-    changed = sorted(k for k in saved.keys() & current.keys() if k not in RESUMABLE_CHANGES and saved[k] != current[k])
+    current = asdict(config)
+    changed = changed_settings(saved, current, may_change=RESUMABLE_CHANGES)
     if changed:
         details = ", ".join(f"{k}: {saved[k]!r} -> {current[k]!r}" for k in changed)
         raise ValueError(f"{out} holds a run trained with other settings ({details}); resume it with the same "
                          "settings or train into a new --out")
 
 
-def _train_member(config: TrainCollisionConfig, data: CollisionData, out: Path, seed: int,
+def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: int,
                   progress: Callable[[str], None] | None) -> dict:
     """One network in `out`: initialised and batched with `seed`, validated on the split of `config.seed`."""
     from torch.utils.tensorboard import SummaryWriter
 
     torch.manual_seed(seed)
     out.mkdir(parents=True, exist_ok=True)
-    train, val, sizes = _split(config, data)
+    train, val, sizes = split
     pos, neg = np.flatnonzero(train.labels), np.flatnonzero(~train.labels)
     log.info("data: %s", sizes)
     net = CollisionNet(history=config.history)

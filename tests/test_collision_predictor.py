@@ -260,3 +260,32 @@ def test_ensemble_training_shares_one_split_saves_every_member_and_resumes(tmp_p
     # Members trained otherwise are not passed off as this ensemble's.
     with pytest.raises(ValueError, match=r"other settings \(lr: 0.001 -> 0.0005\)"):
         train_collision(TrainCollisionConfig(**{**config.__dict__, "lr": 5e-4}))
+
+
+def test_weight_averaging_keeps_the_moving_average_and_resumes_it(tmp_path):
+    from monoavoid.safety.collection import load_collision_data
+    from monoavoid.safety.evaluation import evaluate_collision, load_net
+    from monoavoid.safety.training import TrainCollisionConfig, train_collision
+    from monoavoid.weights_io import load_tensors
+
+    _synthetic_shards(tmp_path / "data")
+    config = TrainCollisionConfig(data=(str(tmp_path / "data"),), out_dir=str(tmp_path / "run"), batches=300,
+                                  eval_every=300, val_fraction=0.25, ema=0.9)
+    train_collision(config)
+    checkpoint = tmp_path / "run" / "checkpoint.safetensors"
+    before, _ = load_tensors(checkpoint, "test")
+    name = "head.6.weight"
+    assert not before[f"net.{name}"].allclose(before[f"ema.{name}"])  # the average is not the trained weights
+    best, _ = load_tensors(tmp_path / "run" / "best.safetensors", "test")
+    assert best[name].equal(before[f"ema.{name}"])  # the average is what is kept
+    figures, _ = evaluate_collision(load_net(tmp_path / "run" / "best.safetensors"), load_collision_data(tmp_path / "data"), batches=200)
+    assert figures["recall"] > 0.9 and figures["natural"]["auroc"] > 0.95
+    # One more batch after a resume: average <- 0.9 average + 0.1 weights, from the average that was saved.
+    train_collision(TrainCollisionConfig(**{**config.__dict__, "batches": 301}))
+    after, _ = load_tensors(checkpoint, "test")
+    expected = 0.9 * before[f"ema.{name}"] + 0.1 * after[f"net.{name}"]
+    assert after[f"ema.{name}"].allclose(expected, atol=1e-6)
+    with pytest.raises(ValueError, match=r"other settings \(ema: 0.9 -> 0.0\)"):
+        train_collision(TrainCollisionConfig(**{**config.__dict__, "ema": 0.0}))
+    with pytest.raises(ValueError, match=r"ema must lie in \[0, 1\)"):
+        TrainCollisionConfig(ema=1.0)

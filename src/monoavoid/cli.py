@@ -180,7 +180,7 @@ def _train_collision(args: argparse.Namespace) -> int:
                                   batches=args.batches, lr=args.lr, seed=args.seed, eval_every=args.eval_every,
                                   history=_history(args.history), select_by=args.select_by,
                                   mirror=args.mirror, cosine=args.cosine, batch_size=args.batch_size,
-                                  members=args.members)
+                                  members=args.members, ema=args.ema)
     summary = train_collision(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("data", "best_score", "best_batches", "wall_s")}, indent=2))
     if args.export:
@@ -415,6 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
     train_c.add_argument("--members", type=int, default=1,
                          help="train an ensemble of this many networks (seeds SEED, SEED+1, ...; one validation split) "
                               "whose probabilities are averaged; 1: a single network")
+    train_c.add_argument("--ema", type=float, default=0.0,
+                         help="validate and keep a moving average of the weights with this decay per batch "
+                              "(e.g. 0.999); 0: the trained weights themselves")
     train_c.add_argument("--export", help="also copy the best weights (+ sidecar) here, e.g. src/monoavoid/weights/collision_rl.safetensors")
     train_c.set_defaults(func=_train_collision)
 

@@ -9,6 +9,7 @@ many networks from different seeds on one validation split, averaged.
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import time
@@ -66,9 +67,16 @@ class TrainCollisionConfig:
     members: int = 1
     """1: one network. More: an ensemble of that many, initialised and batched with seeds seed, seed+1, ... and
     validated on the one split of `seed`; their probabilities are averaged (network.CollisionEnsemble)."""
+    ema: float = 0.0
+    """0: validate and keep the network as trained. In (0, 1): validate and keep an exponential moving average of
+    its weights instead (Polyak averaging: after every batch, average <- ema * average + (1 - ema) * weights).
+    The trained weights swing from one validation to the next (protocol F1 0.90-0.97 late in training); their
+    average does not (README, "Collision predictor")."""
     notes: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if not 0 <= self.ema < 1:
+            raise ValueError(f"ema must lie in [0, 1) (0 turns weight averaging off; 0.999 is typical), got {self.ema}")
         if self.members < 1:
             raise ValueError(f"members must be >= 1, got {self.members}")
         if not 0 < self.positive_fraction < 1:
@@ -198,6 +206,8 @@ def _check_same_settings(saved: dict, config: TrainCollisionConfig, out: Path) -
     """ValueError naming the settings in which `config` differs from the checkpoint's (a resumed network, or an
     ensemble member reused as finished, must have been trained with the settings the sidecar will record)."""
     current = asdict(config)
+    # A setting newer than the checkpoint was trained at its default.
+    saved = {**asdict(TrainCollisionConfig()), **saved}
     changed = changed_settings(saved, current, may_change=RESUMABLE_CHANGES)
     if changed:
         details = ", ".join(f"{k}: {saved[k]!r} -> {current[k]!r}" for k in changed)
@@ -217,12 +227,16 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
     log.info("data: %s", sizes)
     net = CollisionNet(history=config.history)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    # What is validated and kept: the network itself, or the moving average of its weights (config.ema).
+    kept = copy.deepcopy(net) if config.ema else net
     state = {"batches": 0, "wall_s": 0.0, "best_score": -1.0, "best_batches": 0, "history": []}
     checkpoint = out / "checkpoint.safetensors"
     if checkpoint.exists():
         tensors, meta = load_tensors(checkpoint, f"monoavoid train-collision --out {out}")
         _check_same_settings(meta.get("config", {}), config, out)
         net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+        if config.ema:
+            kept.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("ema.")})
         restore_optimizer(optimizer, tensors, meta["optimizer"])
         state = meta["state"]
         state.setdefault("best_score", state.pop("best_ap", -1.0))  # checkpoints from before select_by
@@ -249,11 +263,15 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
+        if config.ema:
+            with torch.no_grad():
+                for average, weight in zip(kept.parameters(), net.parameters()):
+                    average.lerp_(weight, 1 - config.ema)
         state["batches"] += 1
         if state["batches"] % 100 == 0:
             writer.add_scalar("train/loss", loss.item(), state["batches"])
         if state["batches"] % config.eval_every == 0 or state["batches"] == config.batches:
-            entry = {"batches": state["batches"], **_validation_entry(predict(net, val_features, val.actions), val, config.seed)}
+            entry = {"batches": state["batches"], **_validation_entry(predict(kept, val_features, val.actions), val, config.seed)}
             state["history"].append(entry)
             for key, value in entry.items():
                 if key != "batches":
@@ -263,11 +281,12 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
             if entry[SELECT_BY[config.select_by]] > state["best_score"]:
                 state["best_score"] = entry[SELECT_BY[config.select_by]]
                 state["best_batches"] = state["batches"]
-                save_tensors(out / "best.safetensors", net.state_dict(), {
+                save_tensors(out / "best.safetensors", kept.state_dict(), {
                     "config": asdict(config), "history": list(config.history), "seed": seed, "data": sizes, "validation": entry,
                     "git_revision": git_revision()})
             opt_tensors, opt_meta = optimizer_tensors(optimizer)
-            save_tensors(checkpoint, {**{f"net.{k}": v for k, v in net.state_dict().items()}, **opt_tensors},
+            averaged = {f"ema.{k}": v for k, v in kept.state_dict().items()} if config.ema else {}
+            save_tensors(checkpoint, {**{f"net.{k}": v for k, v in net.state_dict().items()}, **averaged, **opt_tensors},
                          {"config": asdict(config), "optimizer": opt_meta, "state": state})
             message = (f"batch {state['batches']}: val loss {entry['val_loss']:.4f}, AP {entry['val_ap']:.3f}, "
                        f"recall {entry['val_recall']:.3f}, protocol F1 {entry['val_protocol_f1']:.3f}")

@@ -157,5 +157,8 @@ def test_shipped_predictors_name_their_history():
     assert load_collision_net(root / "collision_rl_4frame.safetensors")[0].history == (5, 10, 20)
     ensemble, sidecar = load_collision_net(root / "collision_rl_ensemble.safetensors")
     assert len(ensemble.members) == sidecar["members"] == 6 and ensemble.history == (5, 10, 20)
+    averaged, sidecar = load_collision_net(root / "collision_rl_ema.safetensors")
+    assert len(averaged.members) == sidecar["members"] == 6 and averaged.history == (5, 10, 20)
+    assert sidecar["config"]["ema"] == 0.999
     for single in ("collision_rl", "collision_rl_paper", "collision_straight"):  # Table 4's single frame
         assert load_collision_net(root / f"{single}.safetensors")[0].history == ()

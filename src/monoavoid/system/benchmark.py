@@ -210,7 +210,7 @@ def machine_info(one_core: bool) -> dict:
     }
 
 
-PREDICTORS = ("collision_rl", "collision_rl_4frame", "collision_rl_ensemble")
+PREDICTORS = ("collision_rl", "collision_rl_4frame", "collision_rl_ensemble", "collision_rl_ema")
 """Shipped collision predictors timed per step: single frame, four frames, six four-frame networks."""
 
 

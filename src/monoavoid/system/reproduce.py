@@ -24,7 +24,7 @@ log = logging.getLogger(__name__)
 PARTS = ("depth", "policy", "collision", "systems", "sweep")
 TABLE6 = ("hybrid-astar", "hybrid-expert", "rl", "expert-only")
 WEIGHT_NAMES = ("depth", "policy_l20", "policy_l30", "policy", "policy_true_l20", "collision_rl", "collision_rl_3frame",
-                "collision_rl_4frame", "collision_rl_ensemble", "collision_rl_paper", "collision_straight")
+                "collision_rl_4frame", "collision_rl_ensemble", "collision_rl_ema", "collision_rl_paper", "collision_straight")
 COLLISION_RECIPES = {  # how the shipped predictors were made (README, "Collision predictor")
     # The hybrids' predictor: single frame, the first 1000 episodes, kept by average precision.
     "collision_rl": dict(pilot="rl", episodes=1000, batches=6000, eval_every=1000, history=(), select_by="average_precision"),
@@ -33,15 +33,18 @@ COLLISION_RECIPES = {  # how the shipped predictors were made (README, "Collisio
     # Four frames (now, 0.5 s, 1 s and 2 s before), 3000 episodes.
     "collision_rl_4frame": dict(pilot="rl", episodes=3000, batches=8000, eval_every=500, history=(5, 10, 20),
                                 select_by="protocol_f1"),
-    # Best on Table 5: six 4-frame networks (seeds 0-5, one validation split) averaged, 5000 episodes.
+    # Six 4-frame networks (seeds 0-5, one validation split) averaged, 5000 episodes.
     "collision_rl_ensemble": dict(pilot="rl", episodes=5000, batches=8000, eval_every=500, history=(5, 10, 20),
                                   select_by="protocol_f1", members=6),
+    # Best on Table 5: the same six members, each kept as the moving average of its weights, 20000 batches.
+    "collision_rl_ema": dict(pilot="rl", episodes=5000, batches=20000, eval_every=500, history=(5, 10, 20),
+                             select_by="protocol_f1", members=6, ema=0.999),
     "collision_rl_paper": dict(pilot="rl", episodes=2000, batches=8000, eval_every=500, history=(), select_by="protocol_f1"),
     "collision_straight": dict(pilot="straight", episodes=1000, batches=8000, eval_every=1000, history=(),
                                select_by="average_precision"),
 }
 TABLE5 = {"rl": ("rl", "collision_rl"), "rl_3frame": ("rl", "collision_rl_3frame"), "rl_4frame": ("rl", "collision_rl_4frame"),
-          "rl_ensemble": ("rl", "collision_rl_ensemble"),
+          "rl_ensemble": ("rl", "collision_rl_ensemble"), "rl_ema": ("rl", "collision_rl_ema"),
           "rl_paper": ("rl", "collision_rl_paper"),
           "straight": ("straight", "collision_straight")}
 """Table 5 columns: name -> (pilot that flies the fresh episodes, predictor weights)."""

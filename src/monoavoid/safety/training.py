@@ -4,7 +4,8 @@ Cross entropy; every batch holds 25 % positive and 75 % negative frames (the pap
 set of whole episodes (never single frames) picks the best checkpoint by the paper-protocol F1 (or, with
 `select_by="average_precision"`, by average precision on the natural class balance). Checkpoints (network,
 optimiser, counters) are written atomically and resume after a kill. `members` > 1 trains an ensemble: that
-many networks from different seeds on one validation split, averaged.
+many networks from different seeds on one validation split, averaged. `ema` > 0 validates and keeps the moving
+average of each network's weights rather than the weights themselves.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ from monoavoid.weights_io import atomic_write_text
 TABLE5_COLUMNS = {"rl": "ours, RL pilot (hybrids' predictor)", "rl_3frame": "ours, RL pilot (3 frames)",
                   "rl_4frame": "ours, RL pilot (4 frames, 3000 episodes)",
                   "rl_ensemble": "ours, RL pilot (6 x 4 frames, 5000 episodes)",
-                  "rl_ema": "ours, RL pilot (6 x 4 frames, averaged weights)",
+                  "rl_ema": "ours, RL pilot (6 x 4 frames, averaged weights, 6000 episodes)",
                   "rl_paper": "ours, RL pilot (single frame, 2000 episodes)", "straight": "ours, straight pilot"}
 
 

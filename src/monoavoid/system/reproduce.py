@@ -36,8 +36,9 @@ COLLISION_RECIPES = {  # how the shipped predictors were made (README, "Collisio
     # Six 4-frame networks (seeds 0-5, one validation split) averaged, 5000 episodes.
     "collision_rl_ensemble": dict(pilot="rl", episodes=5000, batches=8000, eval_every=500, history=(5, 10, 20),
                                   select_by="protocol_f1", members=6),
-    # Best on Table 5: the same six members, each kept as the moving average of its weights, 20000 batches.
-    "collision_rl_ema": dict(pilot="rl", episodes=5000, batches=20000, eval_every=500, history=(5, 10, 20),
+    # Six 4-frame members, each kept as the moving average of its weights, 20000 batches, 6000 episodes (the shipped
+    # one drew its validation episodes from the first 5000 only: README, "Collision predictor").
+    "collision_rl_ema": dict(pilot="rl", episodes=6000, batches=20000, eval_every=500, history=(5, 10, 20),
                              select_by="protocol_f1", members=6, ema=0.999),
     "collision_rl_paper": dict(pilot="rl", episodes=2000, batches=8000, eval_every=500, history=(), select_by="protocol_f1"),
     "collision_straight": dict(pilot="straight", episodes=1000, batches=8000, eval_every=1000, history=(),

@@ -289,3 +289,14 @@ def test_weight_averaging_keeps_the_moving_average_and_resumes_it(tmp_path):
         train_collision(TrainCollisionConfig(**{**config.__dict__, "ema": 0.0}))
     with pytest.raises(ValueError, match=r"ema must lie in \[0, 1\)"):
         TrainCollisionConfig(ema=1.0)
+
+
+def test_a_setting_newer_than_the_checkpoint_counts_at_its_default():
+    from monoavoid.weights_io import changed_settings
+
+    saved = {"lr": 0.001, "history": [5, 10]}  # written before `ema` existed
+    defaults = {"lr": 0.001, "history": (), "ema": 0.0}
+    assert changed_settings(saved, {"lr": 0.001, "history": (5, 10), "ema": 0.0}, defaults=defaults) == []
+    assert changed_settings(saved, {"lr": 0.001, "history": (5, 10), "ema": 0.999}, defaults=defaults) == ["ema"]
+    assert changed_settings(saved, {"lr": 0.001, "history": (5, 10), "ema": 0.999}) == []  # without defaults: not compared
+    assert "ema" not in saved

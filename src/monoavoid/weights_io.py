@@ -26,9 +26,12 @@ def atomic_write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def changed_settings(saved: dict[str, Any], current: dict[str, Any], may_change: tuple[str, ...] = ()) -> list[str]:
+def changed_settings(saved: dict[str, Any], current: dict[str, Any], may_change: tuple[str, ...] = (),
+                     defaults: dict[str, Any] | None = None) -> list[str]:
     """The settings a resumed run would change: keys of both configs, other than `may_change`, whose values differ
-    (compared as JSON, so a tuple equals the list a checkpoint stored)."""
+    (compared as JSON, so a tuple equals the list a checkpoint stored). A key of `defaults` that `saved` lacks (a
+    setting newer than the checkpoint) counts as trained at its default; `saved` is not modified."""
+    saved = {**json.loads(json.dumps(defaults or {})), **saved}
     current = json.loads(json.dumps(current))
     return sorted(k for k in saved.keys() & current.keys() if k not in may_change and saved[k] != current[k])
 

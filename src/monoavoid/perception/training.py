@@ -127,7 +127,8 @@ def train_depth(config: TrainDepthConfig, progress: Callable[[str], None] | None
     checkpoint = out / "checkpoint.safetensors"
     if checkpoint.exists():
         tensors, meta = load_tensors(checkpoint, f"monoavoid train-depth --out {out}")
-        changed = changed_settings(meta.get("config", {}), asdict(config), may_change=("epochs", "patience", "threads"))
+        changed = changed_settings(meta.get("config", {}), asdict(config), may_change=("epochs", "patience", "threads"),
+                                   defaults=asdict(TrainDepthConfig()))
         if changed:
             raise ValueError(f"{checkpoint} was written with other settings ({', '.join(changed)}); "
                              "use a new --out or the same settings (only --epochs/--patience may change)")

@@ -206,12 +206,10 @@ RESUMABLE_CHANGES = ("batches", "eval_every", "members", "out_dir", "notes")
 def _check_same_settings(saved: dict, config: TrainCollisionConfig, out: Path) -> None:
     """ValueError naming the settings in which `config` differs from the checkpoint's (a resumed network, or an
     ensemble member reused as finished, must have been trained with the settings the sidecar will record)."""
-    current = asdict(config)
-    # A setting newer than the checkpoint was trained at its default.
-    saved = {**asdict(TrainCollisionConfig()), **saved}
-    changed = changed_settings(saved, current, may_change=RESUMABLE_CHANGES)
+    current, defaults = asdict(config), asdict(TrainCollisionConfig())
+    changed = changed_settings(saved, current, may_change=RESUMABLE_CHANGES, defaults=defaults)
     if changed:
-        details = ", ".join(f"{k}: {saved[k]!r} -> {current[k]!r}" for k in changed)
+        details = ", ".join(f"{k}: {saved.get(k, defaults[k])!r} -> {current[k]!r}" for k in changed)
         raise ValueError(f"{out} holds a run trained with other settings ({details}); resume it with the same "
                          "settings or train into a new --out")
 

@@ -211,7 +211,8 @@ def machine_info(one_core: bool) -> dict:
 
 
 PREDICTORS = ("collision_rl", "collision_rl_4frame", "collision_rl_ensemble", "collision_rl_ema")
-"""Shipped collision predictors timed per step: single frame, four frames, six four-frame networks."""
+"""Shipped collision predictors timed per step: single frame, four frames, six four-frame networks (plain and
+with averaged weights)."""
 
 
 def run_predictor_benchmark(steps: int = 500, repeats: int = 7) -> dict | None:

@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from monoavoid.safety.labels import collision_labels, episode_labels
-from monoavoid.safety.metrics import alarm_statistics, average_precision, natural_balance, paper_protocol, roc_auc
+from monoavoid.safety.metrics import (alarm_statistics, average_precision, natural_balance, paper_protocol,
+                                      protocol_interval, roc_auc)
 from monoavoid.safety.network import CollisionNet
 from monoavoid.sim.actions import PaperAction, nearest_paper_action, paper_action_to_velocity, velocity_action
 
@@ -71,6 +72,31 @@ def test_paper_protocol_of_a_perfect_and_of_a_blind_predictor():
     assert blind["recall"] == 0.0 and blind["fnr"] == pytest.approx(8 / 32)
     with pytest.raises(ValueError, match="positive"):
         paper_protocol(np.zeros(5), np.zeros(5, bool))
+
+
+def test_protocol_interval_reflects_which_episodes_the_test_set_holds():
+    rng = np.random.default_rng(0)
+    # 40 episodes of 50 frames, the last 10 of each positive; every episode alike: 2 of its positives missed and
+    # 1 of its negatives alarmed, so resampling episodes cannot move the figures.
+    labels = np.tile(np.r_[np.zeros(40, bool), np.ones(10, bool)], 40)
+    episode = np.repeat(np.arange(40), 50)
+    p = np.tile(np.r_[0.9, np.zeros(39), 0.1, 0.1, np.full(8, 0.9)], 40)
+    alike = protocol_interval(p, labels, episode, resamples=200)
+    recall, fpr = 0.8, 1 / 40
+    f1 = 2 * 8 * recall / (2 * 8 * recall + 24 * fpr + 8 * (1 - recall))  # by hand
+    assert alike["recall"] == pytest.approx(recall) and alike["f1"] == pytest.approx(f1)
+    assert alike["f1_95"] == pytest.approx([f1, f1]) and alike["episodes"] == 40
+    # The expectation it resamples is what the protocol's batches estimate.
+    assert paper_protocol(p, labels, batches=25_000)["f1"] == pytest.approx(f1, abs=0.003)
+    # Misses concentrated in a few episodes: the same pooled recall, but a wide interval around it.
+    lumpy = p.copy()
+    lumpy[labels] = 0.9
+    for e in rng.choice(40, 8, replace=False):
+        lumpy[e * 50 + 40: e * 50 + 50] = 0.1  # 8 episodes missed entirely: recall 0.8 again
+    wide = protocol_interval(lumpy, labels, episode, resamples=500)
+    assert wide["recall"] == pytest.approx(recall)
+    low, high = wide["recall_95"]
+    assert low < recall - 0.08 and high > recall + 0.08
 
 
 def test_auroc_and_average_precision_against_hand_worked_values():

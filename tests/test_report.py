@@ -20,7 +20,8 @@ def test_report_puts_ours_beside_the_paper(tmp_path):
                  "tnr": 0.7, "fpr": 0.05, "fnr": 0.01,
                  "natural": {"frames": 100, "positive_frames": 5, "precision": 0.3, "recall": 0.9, "f1": 0.45,
                              "auroc": 0.97, "average_precision": 0.6},
-                 "alarms": {"false_alarms_per_episode": 0.4, "missed_collisions": 1, "collision_episodes": 5}}
+                 "alarms": {"false_alarms_per_episode": 0.4, "missed_collisions": 1, "collision_episodes": 5},
+                 "data": {"episodes": 50}, "interval": {"f1_95": [0.81, 0.92]}}
     sweep = {"0.3": _summary(0.97), "0.5": _summary(0.95), "0.7": _summary(0.9)}
     results = {"machine": {"cpu": "test cpu", "cores": 2, "python": "3", "torch": "2", "mujoco": "4", "gl": "egl"},
                "git_revision": "abc", "config": {"retrain": False, "seed": 10000},
@@ -34,6 +35,7 @@ def test_report_puts_ours_beside_the_paper(tmp_path):
     text = write_report(results, tmp_path / "REPORT.md").read_text()
     assert "| 40 | estimated | 10 | 10.0 % | 0.0 % | 0.0 % | 90.0 % | 400.0 +- 2.0 | 59.7 % | 321.4 +- 3.6 |" in text
     assert "| f1 | 0.963 | 0.870 | 0.870 |" in text
+    assert "| fresh episodes | - | 50 | 50 |" in text and "| f1, 95 % over episodes | - | 0.810-0.920 | 0.810-0.920 |" in text
     assert "94.9 %" in text and "threshold_sweep.png" in text and "test cpu" in text
     results["collision"]["rl_paper"] = {**collision, "f1": 0.5}  # the single-frame predictor gets its own column
     text = write_report(results, tmp_path / "REPORT.md").read_text()

@@ -208,6 +208,9 @@ def _eval_collision(args: argparse.Namespace) -> int:
         print(collision_figure(figures, args.figure, f"collision predictor ({args.pilot} pilot), fresh seeds {args.seed}+"))
     keys = ("accuracy", "precision", "recall", "f1", "cross_entropy", "tpr", "tnr", "fpr", "fnr")
     print("paper protocol: " + ", ".join(f"{k} {figures[k]:.3f}" for k in keys))
+    interval = figures["interval"]
+    print(f"95 % over the {interval['episodes']} episodes (episode bootstrap): " + ", ".join(
+        f"{k} {interval[k + '_95'][0]:.3f}-{interval[k + '_95'][1]:.3f}" for k in ("precision", "recall", "f1")))
     natural = figures["natural"]
     print("natural balance: " + ", ".join(f"{k} {natural[k]:.3f}" for k in ("precision", "recall", "f1", "auroc", "average_precision"))
           + f"; false alarms per episode {figures['alarms']['false_alarms_per_episode']:.3f}")

@@ -1,8 +1,9 @@
 """`monoavoid eval-collision`: the predictor on fresh-seed episodes flown by its pilot (no predictor in the loop).
 
-Reports the paper's protocol (25,000 batches of 24 negative + 8 positive frames) and the honest figures on the
-natural class balance, the reliability of its probabilities, the warning lead time of each collision and the
-false alarms per episode; `collision_figure` draws the reliability diagram and the lead-time histogram.
+Reports the paper's protocol (25,000 batches of 24 negative + 8 positive frames) with 95 % intervals over which
+episodes the test set holds, the honest figures on the natural class balance, the reliability of its
+probabilities, the warning lead time of each collision and the false alarms per episode; `collision_figure`
+draws the reliability diagram and the lead-time histogram.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from monoavoid.safety.collection import CollisionData
-from monoavoid.safety.metrics import alarm_statistics, natural_balance, paper_protocol, reliability
+from monoavoid.safety.metrics import alarm_statistics, natural_balance, paper_protocol, protocol_interval, reliability
 from monoavoid.safety.network import AnyCollisionNet
 from monoavoid.safety.training import network_inputs, predict
 
@@ -28,6 +29,7 @@ def evaluate_collision(net: AnyCollisionNet, data: CollisionData, seed: int = 0,
     """Figures of `net` on `data`; returns (figures, per-frame probabilities)."""
     p = predict(net, network_inputs(net, data), data.actions)
     figures = paper_protocol(p, data.labels, batches=batches, seed=seed, threshold=threshold)
+    figures["interval"] = protocol_interval(p, data.labels, data.episode, threshold)
     figures["natural"] = natural_balance(p, data.labels, threshold)
     figures["reliability"] = reliability(p, data.labels)
     figures["alarms"] = alarm_statistics(p, data.labels, data.collided, data.episode, threshold)

@@ -57,6 +57,39 @@ def paper_protocol(p: np.ndarray, labels: np.ndarray, batches: int = 25_000, neg
     return result
 
 
+def protocol_interval(p: np.ndarray, labels: np.ndarray, episode: np.ndarray, threshold: float = 0.5,
+                      resamples: int = 2_000, seed: int = 0, negatives: int = 24, positives: int = 8) -> dict:
+    """95 % intervals of the paper protocol's precision, recall and F1 over which episodes the test set holds.
+
+    The protocol's batches draw frames of a fixed test set, so repeating them only removes the batch noise; the
+    larger uncertainty is which courses (and so which collisions) the test set happened to hold. This resamples
+    whole episodes with replacement and evaluates each resample by the protocol's expectation: with recall r and
+    false-positive rate f, a batch holds 8r true positives, 8(1 - r) misses and 24f false alarms (it matches the
+    25,000-batch figure to within its batch noise, about 0.0003 in F1)."""
+    y = np.asarray(labels, bool)
+    alarm = np.asarray(p) > threshold
+    _, which = np.unique(np.asarray(episode), return_inverse=True)
+    n = int(which.max()) + 1 if len(which) else 0
+    counts = np.stack([np.bincount(which, weights=w, minlength=n) for w in (alarm & y, y, alarm & ~y, ~y)])
+
+    def figures(weights: np.ndarray) -> np.ndarray:
+        tp, pos, fp, neg = counts @ weights
+        recall, fpr = tp / pos, fp / neg
+        hits, misses, false = positives * recall, positives * (1 - recall), negatives * fpr
+        return np.array([hits / (hits + false), recall, 2 * hits / (2 * hits + false + misses)])
+
+    rng = np.random.default_rng(seed)
+    draws = np.array([figures(np.bincount(rng.integers(0, n, n), minlength=n).astype(float)) for _ in range(resamples)])
+    draws = draws[np.isfinite(draws).all(axis=1)]  # a resample with no positive frame has no recall
+    point = figures(np.ones(n))
+    result = {"episodes": n, "resamples": int(len(draws))}
+    for k, name in enumerate(("precision", "recall", "f1")):
+        low, high = np.percentile(draws[:, k], [2.5, 97.5])
+        result[name] = float(point[k])
+        result[f"{name}_95"] = [float(low), float(high)]
+    return result
+
+
 def roc_auc(p: np.ndarray, labels: np.ndarray) -> float:
     """Area under the ROC curve (Mann-Whitney, ties counted half)."""
     y = np.asarray(labels, bool)

@@ -88,8 +88,12 @@ def write_report(results: dict, path: Path) -> Path:
         lines += ["## Table 5: collision predictor (paper protocol: 25,000 batches of 24 negative + 8 positive frames)", "",
                   "| metric | paper | " + " | ".join(TABLE5_COLUMNS[k] for k in columns) + " |",
                   "|---|---|" + "---|" * len(columns)]
+        lines.append("| fresh episodes | - | " + " | ".join(str(c[k]["data"]["episodes"]) for k in columns) + " |")
         for key, ref in paper.TABLE5_COLLISION.items():
             lines.append(f"| {key} | {ref} | " + " | ".join(f"{c[k][key]:.3f}" for k in columns) + " |")
+            if key == "f1":  # how far F1 could move with other courses (older caches lack the interval)
+                lines.append("| f1, 95 % over episodes | - | " + " | ".join(
+                    "{:.3f}-{:.3f}".format(*c[k]["interval"]["f1_95"]) if "interval" in c[k] else "-" for k in columns) + " |")
         lines += ["", "On the natural class balance (every frame of the fresh episodes, threshold 0.5):", "",
                   "| pilot | frames | positive | precision | recall | F1 | AUROC | AP | false alarms / episode | missed collisions |",
                   "|---|---|---|---|---|---|---|---|---|---|"]

@@ -378,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="episodes of the other rows (hybrid-astar, expert-only, lambda 20/30 estimated, lambda 20 true)")
     rep.add_argument("--sweep-episodes", type=int, default=100, help="episodes per threshold of the sweep")
     rep.add_argument("--sweep-thresholds", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9])
-    rep.add_argument("--collision-episodes", type=int, default=200, help="fresh episodes per collision-predictor evaluation")
+    rep.add_argument("--collision-episodes", type=int, default=1000, help="fresh episodes per collision-predictor evaluation")
     rep.add_argument("--seed", type=int, default=10_000)
     rep.add_argument("--workers", type=int, default=2)
     rep.add_argument("--out", default="out/reproduce")

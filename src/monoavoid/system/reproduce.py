@@ -62,7 +62,9 @@ class ReproduceConfig:
     seed: int = 10_000
     """Course seeds seed .. seed + episodes - 1 for every system (paired)."""
     collision_seed: int = 3_000_000
-    collision_episodes: int = 200
+    collision_episodes: int = 1000
+    """Fresh episodes (seeds collision_seed ..) per pilot for Table 5: 1000 hold about 130 RL-pilot collisions, and
+    the F1 interval over episodes spans about 0.02 (450 episodes: about 0.035; README, "Collision predictor")."""
     depth_frames: int = 1405
     depth_seed: int = 1_000_000
     workers: int = 2

@@ -131,6 +131,21 @@ def test_path_around_a_square_is_shortest():
     assert path[-1, 0] >= 5
 
 
+@pytest.mark.parametrize("side", [-1.0, 1.0])
+def test_a_drone_beside_the_boundary_plans_towards_the_open_track(side):
+    # Drone 0.6 m from the edge on `side`, a car ahead from that edge to 2.5 m in: the only way is across the track.
+    # (The grid once spanned the offsets mirrored about the drone: near an edge it offered only the edge side.)
+    car = Square(np.array([[3.5, 2.5], [6.0, 2.5], [6.0, 5.0], [3.5, 5.0]]) * np.array([1.0, side]))
+    if side < 0:
+        car = Square(car.corners[::-1].copy())  # keep the corners counter-clockwise
+    path, _ = plan_path([car], 4.4 * side, 0.0, 5.0, inflate_m=0.25)
+    assert path is not None and not car.contains(path, 0.25).any()
+    assert np.all(np.abs(path[:, 1]) <= 5.0 - 0.25)
+    beside_car = (path[:, 0] >= 3.5) & (path[:, 0] <= 6.0)
+    assert np.all(path[beside_car, 1] * side <= 2.25)  # it went round on the open side
+    assert np.all(np.diff(path[:, 1]) * side <= 0)  # never towards the near edge
+
+
 def test_sight_lines_limit_the_first_moves():
     # A square right in front leaves only detours wider than the 45 deg wedge allows near the drone.
     square = Square(np.array([[1.0, -3.0], [3.0, -3.0], [3.0, 3.0], [1.0, 3.0]]))

@@ -10,7 +10,8 @@ A* (networkx.astar_path) from the drone's position. Procedure A runs B, C, D on 
 Rules (appendix): stop; A; "no obstacles" -> fly forward 4 m (or until 0.5 m from the boundary); a path ->
 follow it; no path -> rotate right 30 deg and retry, then back and left 30 deg, then back and reverse 1 m and
 repeat once; still none -> hand back. Interpretation: grid cells within `inflate_m` (default: the drone's
-collision radius) of a square are blocked, because the planner plans the drone's centre; and the drone turns
+collision radius plus `CLEARANCE_M`) of a square are blocked, because the planner plans the drone's centre and the
+squares understate the cars; and the drone turns
 back to its original heading before it hands back, since the nominal pilot flies heading-relative commands.
 """
 
@@ -112,7 +113,8 @@ def plan_path(squares: list[Square], origin_y_m: float, heading_rad: float, trac
     Returns (waypoints (k, 2) or None, rectangle depth)."""
     far = max([min_depth_m] + [float(sq.corners[:, 0].max()) for sq in squares])
     depth = math.ceil(far)
-    lateral = np.arange(-math.floor(track_half_width_m - origin_y_m), math.floor(track_half_width_m + origin_y_m) + 1)
+    # Whole-metre offsets from the drone that stay on the track: y = origin + j in [-half width, +half width].
+    lateral = np.arange(-math.floor(track_half_width_m + origin_y_m), math.floor(track_half_width_m - origin_y_m) + 1)
     xs = np.arange(0, depth + 1)
     nodes = np.array([(x, origin_y_m + j) for x in xs for j in lateral], float)
     free = np.abs(nodes[:, 1]) <= track_half_width_m - inflate_m  # the drone's centre keeps its radius inside
@@ -179,6 +181,14 @@ class Stage(enum.Enum):
 ATTEMPTS = [(0, False), (-30, False), (30, False), (0, True), (-30, False), (30, False)]
 
 
+CLEARANCE_M = 0.5
+"""Grid cells within the drone's radius plus this of a square are blocked. Procedure C's squares are only as deep
+as the visible block is wide and often cover only the corner of a car that a few depth columns see, so a path
+that just clears a square can still clip the car. On 40 validation courses (seeds 7,000,000+, hybrid-astar,
+estimated depth) a clearance of 0, 0.25 and 0.5 m gave 8, 3 and 0 collisions and 28, 26 and 29 completions
+(README, "Hybrid system")."""
+
+
 class AStarPlanner:
     """The appendix's A* option. `plans` keeps every Procedure A result of the current activation."""
 
@@ -187,7 +197,7 @@ class AStarPlanner:
         self.config = config or EnvConfig()
         self.depth_key = depth_key
         self.geometry = CameraGeometry.from_config(self.config)
-        self.inflate_m = self.config.drone.collision_radius_m if inflate_m is None else inflate_m
+        self.inflate_m = self.config.drone.collision_radius_m + CLEARANCE_M if inflate_m is None else inflate_m
         self.speed_mps = speed_mps
         self.yaw_rate_rps = yaw_rate_rps
         self.stage = Stage.DONE

@@ -117,7 +117,9 @@ def plan_path(squares: list[Square], origin_y_m: float, heading_rad: float, trac
     lateral = np.arange(-math.floor(track_half_width_m + origin_y_m), math.floor(track_half_width_m - origin_y_m) + 1)
     xs = np.arange(0, depth + 1)
     nodes = np.array([(x, origin_y_m + j) for x in xs for j in lateral], float)
-    free = np.abs(nodes[:, 1]) <= track_half_width_m - inflate_m  # the drone's centre keeps its radius inside
+    # The drone's centre keeps `inflate_m` from the track edges too (with the default, its radius plus CLEARANCE_M:
+    # that is how the shipped figures were measured).
+    free = np.abs(nodes[:, 1]) <= track_half_width_m - inflate_m
     # Sight lines at +-45 deg from the heading: the lateral offset across the heading may not exceed the offset along it.
     c, s = math.cos(heading_rad), math.sin(heading_rad)
     rel = nodes - np.array([0.0, origin_y_m])
@@ -182,7 +184,7 @@ ATTEMPTS = [(0, False), (-30, False), (30, False), (0, True), (-30, False), (30,
 
 
 CLEARANCE_M = 0.5
-"""Grid cells within the drone's radius plus this of a square are blocked. Procedure C's squares are only as deep
+"""Grid cells within the drone's radius plus this of a square (or of a track edge) are blocked. Procedure C's squares are only as deep
 as the visible block is wide and often cover only the corner of a car that a few depth columns see, so a path
 that just clears a square can still clip the car. On 40 validation courses (seeds 7,000,000+, hybrid-astar,
 estimated depth) a clearance of 0, 0.25 and 0.5 m gave 8, 3 and 0 collisions and 28, 26 and 29 completions

@@ -34,7 +34,7 @@ class FeatureObservation(gym.ObservationWrapper):
         self.observation_space = gym.spaces.Box(-5.0, 5.0, (160,), np.float32)
 
     def observation(self, observation: dict) -> np.ndarray:
-        from monoavoid.policy.features import feature_vector
+        from monoavoid.features import feature_vector
 
         return feature_vector(observation["depth"], observation["kinematics"])
 

@@ -1,5 +1,7 @@
 import json
 
+import pytest
+
 import imageio.v3 as iio
 
 from monoavoid.cli import main
@@ -66,8 +68,11 @@ def test_evaluate_writes_contract_fields_and_resumes(tmp_path, capsys):
 
 
 def test_evaluate_rejects_unknown_system(capsys):
-    assert main(["evaluate", "--system", "teleport", "--episodes", "1"]) == 2
-    assert "unknown system 'teleport'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        main(["evaluate", "--system", "teleport", "--episodes", "1"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "invalid choice: 'teleport'" in err and "hybrid-expert" in err  # names the choices
 
 
 def test_workers_of_a_killed_evaluation_stop(tmp_path):

@@ -68,7 +68,7 @@ def test_weights_carry_their_history(tmp_path):
     # Online: each step's probability reads that step's frame and the one two steps before (first frame early on).
     predictor = LearnedPredictor(tmp_path / "h.safetensors", depth_key="depth")
     observations = [{"depth": np.full((9, 16), 3.0 * t, np.float32), "kinematics": np.zeros(16, np.float32)} for t in range(4)]
-    from monoavoid.policy.features import feature_vector
+    from monoavoid.features import feature_vector
 
     frames = np.stack([feature_vector(o["depth"], o["kinematics"]) for o in observations])
     expected = net.collision_probability(torch.from_numpy(stacked_features(frames, np.arange(4), (2,))),
@@ -93,7 +93,7 @@ def test_ensemble_weights_load_and_fly_as_the_members_mean(tmp_path):
         LearnedPredictor(tmp_path / "three.safetensors", depth_key="depth")
     predictor = LearnedPredictor(tmp_path / "e.safetensors", depth_key="depth")
     obs = {"depth": np.full((9, 16), 4.0, np.float32), "kinematics": np.zeros(16, np.float32)}
-    from monoavoid.policy.features import feature_vector
+    from monoavoid.features import feature_vector
 
     frame = torch.from_numpy(np.concatenate([feature_vector(obs["depth"], obs["kinematics"])] * 2))[None]
     members = [float(m.collision_probability(frame, torch.tensor([1]))[0]) for m in ensemble.members]
@@ -101,8 +101,7 @@ def test_ensemble_weights_load_and_fly_as_the_members_mean(tmp_path):
     assert predictor.probability(obs, np.array([0.75, 0.0, 0.0], np.float32)) == pytest.approx(np.mean(members), rel=1e-5)
 
 
-@pytest.mark.parametrize("fresh_at_handback", [False, True])
-def test_hybrid_feeds_the_predictor_every_step_and_resets_it(fresh_at_handback):
+def test_hybrid_feeds_the_predictor_every_step_and_resets_it():
     from monoavoid.system.hybrid import HybridPilot
 
     class Remembering:
@@ -138,27 +137,24 @@ def test_hybrid_feeds_the_predictor_every_step_and_resets_it(fresh_at_handback):
             return np.array([0.75, 0, 0], np.float32)
 
     predictor = Remembering()
-    pilot = HybridPilot(Nominal(), predictor, TwoSteps(), fresh_history_at_handback=fresh_at_handback)
+    pilot = HybridPilot(Nominal(), predictor, TwoSteps())
     pilot.reset(0)
     for t in range(4):
         pilot.act({"t": t})
-    assert predictor.resets == 1 + fresh_at_handback  # the episode's start, and (if asked) the hand-back after step 2
+    assert predictor.resets == 1  # the episode's start only: the hand-back after step 2 keeps the frames
     # Step 1 raises the alarm (its frame came with the probability); the contingency flies steps 1 and 2.
     assert predictor.seen == [("probability", 0), ("probability", 1), ("observe", 2), ("probability", 3)]
 
 
 def test_shipped_predictors_name_their_history():
-    from importlib import resources
-
     from monoavoid.safety.predictor import load_collision_net
 
-    root = resources.files("monoavoid") / "weights"
-    assert load_collision_net(root / "collision_rl_3frame.safetensors")[0].history == (10, 20)
-    assert load_collision_net(root / "collision_rl_4frame.safetensors")[0].history == (5, 10, 20)
-    ensemble, sidecar = load_collision_net(root / "collision_rl_ensemble.safetensors")
+    assert load_collision_net("collision_rl_3frame")[0].history == (10, 20)
+    assert load_collision_net("collision_rl_4frame")[0].history == (5, 10, 20)
+    ensemble, sidecar = load_collision_net("collision_rl_ensemble")
     assert len(ensemble.members) == sidecar["members"] == 6 and ensemble.history == (5, 10, 20)
-    averaged, sidecar = load_collision_net(root / "collision_rl_ema.safetensors")
+    averaged, sidecar = load_collision_net("collision_rl_ema")
     assert len(averaged.members) == sidecar["members"] == 6 and averaged.history == (5, 10, 20)
     assert sidecar["config"]["ema"] == 0.999
     for single in ("collision_rl", "collision_rl_paper", "collision_straight"):  # Table 4's single frame
-        assert load_collision_net(root / f"{single}.safetensors")[0].history == ()
+        assert load_collision_net(single)[0].history == ()

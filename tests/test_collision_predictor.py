@@ -150,7 +150,7 @@ def _synthetic_shards(folder, episodes=40, seed=0):
 
 
 def test_training_learns_a_separable_signal_and_resumes(tmp_path):
-    from monoavoid.safety.collection import load_collision_data
+    from monoavoid.safety.data import load_collision_data
     from monoavoid.safety.evaluation import evaluate_collision, load_net
     from monoavoid.safety.training import TrainCollisionConfig, split_by_episode, train_collision
 
@@ -183,7 +183,8 @@ def test_training_without_positives_says_what_to_do(tmp_path):
 
 
 def test_collection_resumes_and_refuses_other_settings(tmp_path):
-    from monoavoid.safety.collection import CollectCollisionConfig, collect_collision, load_collision_data
+    from monoavoid.safety.data import load_collision_data
+    from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
 
     config = CollectCollisionConfig(pilot="straight", episodes=2, seed=0, out_dir=str(tmp_path), depth="true",
                                     workers=1, episodes_per_shard=1)
@@ -204,36 +205,13 @@ def test_collection_resumes_and_refuses_other_settings(tmp_path):
 
 
 def test_folders_loaded_together_keep_their_episodes_apart(tmp_path):
-    from monoavoid.safety.collection import load_collision_data
+    from monoavoid.safety.data import load_collision_data
 
     _synthetic_shards(tmp_path / "a", episodes=10)
     _synthetic_shards(tmp_path / "b", episodes=10, seed=1)  # the same course seeds 100..109
     both = load_collision_data(tmp_path / "a", tmp_path / "b")
     assert both.episodes == 20
     assert both.labels.sum() == load_collision_data(tmp_path / "a").labels.sum() * 2
-
-
-def test_mirror_augmentation_teaches_the_mirror_image_of_a_danger(tmp_path):
-    import torch
-
-    from monoavoid.policy.features import mirror_features
-    from monoavoid.safety.evaluation import load_net
-    from monoavoid.safety.training import TrainCollisionConfig, train_collision
-
-    _synthetic_shards(tmp_path / "data")  # the danger shows in depth cell (row 0, column 0) only
-    danger = np.zeros((1, 160), np.float32)
-    danger[0, 0] = 1.5
-    mirrored = torch.from_numpy(mirror_features(danger))  # the same danger in column 15
-    assert mirrored[0, 15] == 1.5
-    forward = torch.ones(1, dtype=torch.int64)
-    probabilities = {}
-    for mirror in (False, True):
-        out = tmp_path / f"run_{mirror}"
-        train_collision(TrainCollisionConfig(data=(str(tmp_path / "data"),), out_dir=str(out), batches=300,
-                                             eval_every=300, val_fraction=0.25, mirror=mirror, cosine=True))
-        net = load_net(out / "best.safetensors")
-        probabilities[mirror] = float(net.collision_probability(mirrored, forward)[0])
-    assert probabilities[True] > 0.9 > 0.5 > probabilities[False], probabilities
 
 
 def test_ensemble_probability_is_the_members_mean():
@@ -256,7 +234,7 @@ def test_ensemble_probability_is_the_members_mean():
 def test_ensemble_training_shares_one_split_saves_every_member_and_resumes(tmp_path):
     import json
 
-    from monoavoid.safety.collection import load_collision_data
+    from monoavoid.safety.data import load_collision_data
     from monoavoid.safety.evaluation import evaluate_collision
     from monoavoid.safety.network import CollisionEnsemble
     from monoavoid.safety.predictor import load_collision_net
@@ -289,7 +267,7 @@ def test_ensemble_training_shares_one_split_saves_every_member_and_resumes(tmp_p
 
 
 def test_weight_averaging_keeps_the_moving_average_and_resumes_it(tmp_path):
-    from monoavoid.safety.collection import load_collision_data
+    from monoavoid.safety.data import load_collision_data
     from monoavoid.safety.evaluation import evaluate_collision, load_net
     from monoavoid.safety.training import TrainCollisionConfig, train_collision
     from monoavoid.weights_io import load_tensors

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from monoavoid.perception.collection import CollectConfig, DepthDataset, collect_depth, load_depth_dataset
-from monoavoid.perception.estimator import DepthEstimator, shipped_depth_weights
+from monoavoid.perception.estimator import DepthEstimator
 from monoavoid.perception.metrics import depth_metrics
 from monoavoid.perception.network import DepthNet, denormalise_depth, normalise_depth
 from monoavoid.perception.training import TrainDepthConfig, history_indices, train_depth
@@ -100,7 +100,6 @@ def test_missing_or_corrupt_weights_name_the_file_and_the_command(tmp_path):
         DepthEstimator(corrupt)
 
 
-@pytest.mark.skipif(not shipped_depth_weights().exists(), reason="shipped weights not trained yet")
 def test_bf16_and_fp32_inference_agree(env):
     obs, _ = env.reset(seed=123)
     images = np.stack([obs["image"]] * 2)

@@ -154,7 +154,7 @@ def test_paper_actions_move_the_drone_the_right_way():
 
 
 def test_sim_package_does_not_import_torch():
-    code = "import monoavoid.sim, monoavoid.system.pilots, sys; print('torch' in sys.modules)"
+    code = "import monoavoid.sim, monoavoid.sim.rollout, monoavoid.sim.pilots, sys; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 

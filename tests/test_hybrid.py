@@ -78,11 +78,12 @@ def test_threshold_is_checked_and_strict():
 
 def test_every_table_6_system_builds_from_the_shipped_weights():
     from monoavoid.safety.predictor import LearnedPredictor
-    from monoavoid.sim.config import EnvConfig
-    from monoavoid.system.systems import SystemConfig, build_pilot
+    from monoavoid.system.systems import SystemConfig, make_system
 
     for system in ("hybrid-expert", "hybrid-astar", "expert-only"):
-        pilot = build_pilot(SystemConfig(system=system, depth="estimated"), EnvConfig())
+        env, pilot = make_system(system, depth="estimated")
+        env.close()
         assert isinstance(pilot.predictor, LearnedPredictor)
+        assert pilot.predictor.sidecar is not None
     with pytest.raises(ValueError, match="trigger"):
         SystemConfig(system="hybrid-expert", trigger="psychic")

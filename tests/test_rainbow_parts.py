@@ -4,7 +4,7 @@ import torch
 
 from monoavoid.policy.agent import RainbowAgent, RainbowConfig
 from monoavoid.policy.distributional import n_step_returns, project_distribution
-from monoavoid.policy.features import feature_vector
+from monoavoid.features import feature_vector
 from monoavoid.policy.network import NoisyLinear, RainbowNet
 from monoavoid.policy.replay import PrioritizedReplay, SumTree
 
@@ -109,10 +109,9 @@ def test_feature_vector_shape_and_range():
 
 
 def test_shipped_true_depth_policy_loads_and_flies(env):
-    from monoavoid.policy.pilot import RLPilot, shipped_policy_weights
+    from monoavoid.policy.pilot import RLPilot
 
-    path = shipped_policy_weights("policy_true_l20")
-    pilot = RLPilot(path)
+    pilot = RLPilot("policy_true_l20")
     obs, _ = env.reset(seed=321)
     actions = set()
     for _ in range(30):
@@ -127,12 +126,11 @@ def test_shipped_true_depth_policy_loads_and_flies(env):
 
 
 def test_policy_weights_that_are_not_a_rainbow_net_are_refused(tmp_path):
-    from monoavoid.perception.estimator import shipped_depth_weights
     from monoavoid.policy.pilot import RLPilot
     from monoavoid.weights_io import WeightsError
 
     with pytest.raises(WeightsError, match="is not a RainbowNet"):
-        RLPilot(shipped_depth_weights())
+        RLPilot("depth")
 
 
 def test_replay_buffer_saves_and_restores_past_the_wrap(tmp_path):

@@ -8,14 +8,14 @@ import logging
 import sys
 from pathlib import Path
 
-import monoavoid  # noqa: F401 - sets MUJOCO_GL before anything imports mujoco
+import monoavoid  # sets MUJOCO_GL before anything imports mujoco
+from monoavoid.system.systems import DEPTHS, EXPERTS, SYSTEMS, TRIGGERS
 
 
 def _demo(args: argparse.Namespace) -> int:
     from monoavoid.system.demo import DemoConfig, run_demo
 
-    result = run_demo(DemoConfig(system=args.system, depth=args.depth, expert=args.expert, seed=args.seed,
-                                 out_dir=args.out, video_format=args.format))
+    result = run_demo(DemoConfig(system=_system_config(args), seed=args.seed, out_dir=args.out, video_format=args.format))
     print(f"outcome: {result.outcome} after {result.steps} steps (course seed {args.seed}, {args.system}, {args.depth} depth)")
     print(f"video:   {result.video}")
     print(f"plot:    {result.plot}")
@@ -93,13 +93,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from monoavoid.system.evaluation import EvaluateConfig, evaluate, markdown_table
-    from monoavoid.system.systems import SystemConfig
 
-    system = SystemConfig(system=args.system, depth=args.depth, expert=args.expert, trigger=args.trigger,
-                          trigger_range_m=args.trigger_range, threshold=args.threshold, depth_weights=args.depth_weights,
-                          policy_weights=args.policy_weights, collision_weights=args.collision_weights,
-                          forward_margin=args.forward_margin, fresh_history_at_handback=args.fresh_history_at_handback)
-    config = EvaluateConfig(system=system, episodes=args.episodes, seed=args.seed, workers=args.workers, csv_path=args.csv)
+    config = EvaluateConfig(system=_system_config(args), episodes=args.episodes, seed=args.seed, workers=args.workers,
+                            csv_path=args.csv)
     with tqdm(total=args.episodes, unit="episode", desc=f"evaluate {args.system}") as bar:
         def progress(done: int, total: int) -> None:
             bar.n = done
@@ -116,11 +112,8 @@ def _plot_episodes(args: argparse.Namespace) -> int:
     from monoavoid.sim.config import CourseConfig
     from monoavoid.system.evaluation import record_episodes
     from monoavoid.system.plots import plot_controlled_episodes
-    from monoavoid.system.systems import SystemConfig
 
-    system = SystemConfig(system=args.system, depth=args.depth, expert=args.expert, trigger=args.trigger,
-                          trigger_range_m=args.trigger_range, depth_weights=args.depth_weights)
-    episodes = record_episodes(system, args.seeds)
+    episodes = record_episodes(_system_config(args), args.seeds)
     title = f"{args.system}" + (f" ({args.expert} expert)" if args.system == "expert-only" else "") + f", {args.depth} depth"
     print(plot_controlled_episodes(episodes, CourseConfig(), args.out, title))
     return 0
@@ -146,7 +139,7 @@ def _train_policy(args: argparse.Namespace) -> int:
 def _collect_collision(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from monoavoid.safety.collection import CollectCollisionConfig, collect_collision
+    from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
 
     config = CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed, out_dir=args.out,
                                     depth=args.depth, workers=args.workers, policy_weights=args.policy_weights,
@@ -178,8 +171,7 @@ def _train_collision(args: argparse.Namespace) -> int:
 
     config = TrainCollisionConfig(data=tuple(args.data), train_only=tuple(args.train_only or ()), out_dir=args.out,
                                   batches=args.batches, lr=args.lr, seed=args.seed, eval_every=args.eval_every,
-                                  history=_history(args.history), select_by=args.select_by,
-                                  mirror=args.mirror, cosine=args.cosine, batch_size=args.batch_size,
+                                  history=_history(args.history), select_by=args.select_by, batch_size=args.batch_size,
                                   members=args.members, ema=args.ema)
     summary = train_collision(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("data", "best_score", "best_batches", "wall_s")}, indent=2))
@@ -189,16 +181,17 @@ def _train_collision(args: argparse.Namespace) -> int:
 
 
 def _eval_collision(args: argparse.Namespace) -> int:
-    from monoavoid.safety.collection import CollectCollisionConfig, collect_collision, load_collision_data
+    from monoavoid.safety.data import load_collision_data
+    from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
     from monoavoid.safety.evaluation import collision_figure, evaluate_collision, load_net
-    from monoavoid.safety.predictor import shipped_collision_weights
+    from monoavoid.registry import DEFAULT_PREDICTOR
     from monoavoid.weights_io import atomic_write_text
 
     data_dirs = args.data or [f"out/collision_eval_{args.pilot}_{args.seed}"]
     if len(data_dirs) == 1 and not any(Path(data_dirs[0]).glob("shard_*.npz")):
         collect_collision(CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed,
                                                  out_dir=data_dirs[0], workers=args.workers))
-    weights = args.weights or shipped_collision_weights(args.pilot)
+    weights = args.weights or DEFAULT_PREDICTOR[args.pilot]
     figures, _ = evaluate_collision(load_net(weights), load_collision_data(*data_dirs), seed=args.seed,
                                     batches=args.batches, threshold=args.threshold)
     figures.update(weights=str(weights), data_dir=", ".join(map(str, data_dirs)), seed=args.seed)
@@ -255,22 +248,69 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="monoavoid", description=monoavoid.__doc__)
-    parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
-    sub = parser.add_subparsers(dest="command", required=True)
+# ----------------------------------------------------------------------------------------------- shared flags
+def _add_depth_flags(parser: argparse.ArgumentParser) -> None:
+    """--depth and --depth-weights, defined once: every command that flies reads the same depth by default."""
+    parser.add_argument("--depth", choices=list(DEPTHS), default="estimated",
+                        help="depth map every part reads: the depth CNN's estimate (the paper's system; default) or the true one")
+    parser.add_argument("--depth-weights", help="depth CNN weights, a registered name or a path (default: depth)")
 
+
+def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = None) -> None:
+    """The flags of a system (SystemConfig), defined once for demo, evaluate and plot-episodes."""
+    parser.add_argument("--system", required=default is None, default=default, choices=list(SYSTEMS),
+                        help="hybrid-expert (the paper's system), hybrid-astar, rl, expert-only, straight, astar-only, dodge")
+    _add_depth_flags(parser)
+    parser.add_argument("--expert", choices=list(EXPERTS), default="improved",
+                        help="contingency expert: Algorithm 1 as written (paper) or corridor-clearing (improved)")
+    parser.add_argument("--trigger", choices=list(TRIGGERS), default="learned",
+                        help="what starts the contingency: the collision predictor or the geometric corridor stand-in")
+    parser.add_argument("--trigger-range", type=float, default=8.0,
+                        help="--trigger corridor: obstacle in the drone's corridor nearer than this (m)")
+    parser.add_argument("--threshold", type=float, default=0.5, help="P(collision) that starts the contingency")
+    parser.add_argument("--policy-weights", help="Rainbow weights for rl and the hybrids (name or path; default: shipped)")
+    parser.add_argument("--collision-weights", help="collision predictor weights (name or path; default: shipped for "
+                                                    "the nominal pilot)")
+
+
+def _system_config(args: argparse.Namespace):
+    from monoavoid.system.systems import SystemConfig
+
+    return SystemConfig(system=args.system, depth=args.depth, expert=args.expert, trigger=args.trigger,
+                        trigger_range_m=args.trigger_range, threshold=args.threshold, depth_weights=args.depth_weights,
+                        policy_weights=args.policy_weights, collision_weights=args.collision_weights)
+
+
+# ----------------------------------------------------------------------------------------------- one per command
+def _add_demo(sub) -> None:
     demo = sub.add_parser("demo", help="fly one course; write a video, a top-down plot and a summary")
-    demo.add_argument("--system", default="hybrid-expert",
-                      help="hybrid-expert (the paper's system), hybrid-astar, rl, expert-only, straight, astar-only, dodge")
-    demo.add_argument("--depth", choices=["true", "estimated"], default="estimated",
-                      help="depth map the system reads: the shipped CNN's estimate or the true one")
-    demo.add_argument("--expert", choices=["paper", "improved"], default="improved")
+    _add_system_flags(demo, default="hybrid-expert")
     demo.add_argument("--seed", type=int, default=0, help="course seed (default 0)")
     demo.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     demo.add_argument("--format", choices=["mp4", "gif"], default="mp4", help="video format")
     demo.set_defaults(func=_demo)
 
+
+def _add_evaluate(sub) -> None:
+    evaluation = sub.add_parser("evaluate", help="fly a system on N paired courses; CSV + JSON + Markdown table")
+    _add_system_flags(evaluation)
+    evaluation.add_argument("--episodes", type=int, default=100)
+    evaluation.add_argument("--seed", type=int, default=0, help="episode i flies course seed S + i")
+    evaluation.add_argument("--workers", type=int, default=2, help="parallel worker processes")
+    evaluation.add_argument("--json", help="summary JSON (the per-episode CSV goes beside it unless --csv)")
+    evaluation.add_argument("--csv", help="per-episode CSV; rerunning with the same path resumes")
+    evaluation.set_defaults(func=_evaluate)
+
+
+def _add_plot_episodes(sub) -> None:
+    plot = sub.add_parser("plot-episodes", help="top-down plots: who flew where, A* squares and paths")
+    _add_system_flags(plot)
+    plot.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    plot.add_argument("--out", default="out/episodes.png")
+    plot.set_defaults(func=_plot_episodes)
+
+
+def _add_benchmark(sub) -> None:
     bench = sub.add_parser("benchmark", help="environment speed and memory figures")
     bench.add_argument("--json", help="write the figures to this JSON file")
     bench.add_argument("--steps", type=int, default=300, help="env steps to time")
@@ -282,6 +322,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--evaluation", action="store_true", help="also hybrid-expert evaluation time per 1000 episodes (~2 min)")
     bench.set_defaults(func=_benchmark)
 
+
+def _add_depth_commands(sub) -> None:
     collect = sub.add_parser("collect-depth", help="collect (image, 9x16 true depth) pairs; resumes")
     collect.add_argument("--frames", type=int, default=14048, help="frames to store (paper: 14,048)")
     collect.add_argument("--seed", type=int, default=0, help="first course seed")
@@ -304,7 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate = sub.add_parser("eval-depth", help="depth metrics on fresh courses (paper's Table 2 and metres)")
     evaluate.add_argument("--frames", type=int, default=1405)
     evaluate.add_argument("--seed", type=int, default=1_000_000, help="first course seed (never used in training)")
-    evaluate.add_argument("--weights", help="weights file (default: shipped)")
+    evaluate.add_argument("--weights", help="weights, a registered name or a path (default: depth)")
     evaluate.add_argument("--precision", choices=["auto", "bf16", "fp32"], default="auto")
     evaluate.add_argument("--json", help="write the metrics here")
     evaluate.set_defaults(func=_eval_depth)
@@ -319,36 +361,14 @@ def build_parser() -> argparse.ArgumentParser:
     figure.add_argument("--out", default="out/depth_figure.png")
     figure.add_argument("--seed", type=int, default=2_000_000)
     figure.add_argument("--frames", type=int, default=4)
-    figure.add_argument("--weights", help="weights file (default: shipped)")
+    figure.add_argument("--weights", help="weights, a registered name or a path (default: depth)")
     figure.set_defaults(func=_depth_figure)
 
-    evaluation = sub.add_parser("evaluate", help="fly a system on N paired courses; CSV + JSON + Markdown table")
-    evaluation.add_argument("--system", required=True,
-                            help="rl, hybrid-expert, hybrid-astar, expert-only, straight (and astar-only, dodge)")
-    evaluation.add_argument("--episodes", type=int, default=100)
-    evaluation.add_argument("--seed", type=int, default=0, help="episode i flies course seed S + i")
-    evaluation.add_argument("--workers", type=int, default=2, help="parallel worker processes")
-    evaluation.add_argument("--json", help="summary JSON (the per-episode CSV goes beside it unless --csv)")
-    evaluation.add_argument("--csv", help="per-episode CSV; rerunning with the same path resumes")
-    evaluation.add_argument("--depth", choices=["true", "estimated"], default="estimated",
-                            help="depth every part reads: the depth CNN's estimate (the paper's system) or the true map")
-    evaluation.add_argument("--expert", choices=["paper", "improved"], default="improved")
-    evaluation.add_argument("--trigger-range", type=float, default=8.0,
-                            help="--trigger corridor: obstacle in the corridor nearer than this (m)")
-    evaluation.add_argument("--threshold", type=float, default=0.5, help="P(collision) that starts the contingency")
-    evaluation.add_argument("--depth-weights", help="depth CNN weights for --depth estimated (default: shipped)")
-    evaluation.add_argument("--policy-weights", help="Rainbow weights for rl and the hybrids (default: shipped)")
-    evaluation.add_argument("--forward-margin", type=float,
-                            help="RL pilot: fly FORWARD unless another action beats it by more than this (default: sidecar's, else 0)")
-    evaluation.add_argument("--collision-weights", help="collision predictor weights (default: shipped for the nominal pilot)")
-    evaluation.add_argument("--fresh-history-at-handback", action="store_true",
-                            help="a predictor with earlier frames forgets them when the contingency hands back")
-    evaluation.add_argument("--trigger", choices=["learned", "corridor"], default="learned",
-                            help="what starts the contingency: the collision predictor or the geometric corridor stand-in")
-    evaluation.set_defaults(func=_evaluate)
 
+def _add_policy_commands(sub) -> None:
     policy = sub.add_parser("train-policy", help="Rainbow DQN with the lambda curriculum (resumes from --out)")
-    policy.add_argument("--depth", choices=["true", "estimated"], default="true")
+    policy.add_argument("--depth", choices=list(DEPTHS), default="estimated",
+                        help="depth the policy learns from: the depth CNN's estimate (default) or the true map")
     policy.add_argument("--penalty-schedule", default="20:200000", help="LAMBDA:STEPS,... e.g. 20:300000,30:100000,40:100000")
     policy.add_argument("--out", default="runs/policy")
     policy.add_argument("--envs", type=int, default=2, help="env worker processes")
@@ -372,31 +392,16 @@ def build_parser() -> argparse.ArgumentParser:
     curve.add_argument("--out", default="out/learning_curve.png")
     curve.set_defaults(func=_learning_curve)
 
-    rep = sub.add_parser("reproduce", help="all the paper's tables from the shipped weights (or --retrain) -> REPORT.md")
-    rep.add_argument("--episodes", type=int, default=1000, help="episodes of hybrid-expert and the final RL policy")
-    rep.add_argument("--other-episodes", type=int, default=1000,
-                     help="episodes of the other rows (hybrid-astar, expert-only, lambda 20/30 estimated, lambda 20 true)")
-    rep.add_argument("--sweep-episodes", type=int, default=100, help="episodes per threshold of the sweep")
-    rep.add_argument("--sweep-thresholds", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9])
-    rep.add_argument("--collision-episodes", type=int, default=1000, help="fresh episodes per collision-predictor evaluation")
-    rep.add_argument("--seed", type=int, default=10_000)
-    rep.add_argument("--workers", type=int, default=2)
-    rep.add_argument("--out", default="out/reproduce")
-    rep.add_argument("--parts", nargs="+", choices=["depth", "policy", "collision", "systems", "sweep"])
-    rep.add_argument("--retrain", action="store_true", help="train every network from scratch first (hours on 2 cores)")
-    rep.add_argument("--weights", nargs="+", help="NAME=PATH overrides; NAME is a shipped weights file's stem "
-                     "(depth, policy, policy_l20, collision_rl, collision_rl_4frame, ...: src/monoavoid/weights/)")
-    rep.set_defaults(func=_reproduce)
 
+def _add_collision_commands(sub) -> None:
     collect = sub.add_parser("collect-collision", help="fly a pilot without predictor; store features, actions, collisions")
     collect.add_argument("--pilot", choices=["rl", "straight"], default="rl")
     collect.add_argument("--episodes", type=int, default=1000)
     collect.add_argument("--seed", type=int, default=0, help="episode i flies course seed S + i")
     collect.add_argument("--out", default="data/collision_rl")
-    collect.add_argument("--depth", choices=["true", "estimated"], default="estimated")
+    _add_depth_flags(collect)
     collect.add_argument("--workers", type=int, default=2)
-    collect.add_argument("--policy-weights", help="Rainbow weights for --pilot rl (default: shipped)")
-    collect.add_argument("--depth-weights", help="depth CNN weights (default: shipped)")
+    collect.add_argument("--policy-weights", help="Rainbow weights for --pilot rl (name or path; default: shipped)")
     collect.set_defaults(func=_collect_collision)
 
     train_c = sub.add_parser("train-collision", help="train the collision predictor (25 %% positive batches; resumes)")
@@ -411,10 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
                          help="validation figure that keeps the best checkpoint")
     train_c.add_argument("--history", default="none",
                          help="earlier frames to read too, in steps back (e.g. 10,20); 'none': the paper's single-frame net")
-    train_c.add_argument("--cosine", action="store_true", help="anneal the learning rate to zero over --batches")
     train_c.add_argument("--batch-size", type=int, default=64, help="frames per batch (25 %% of them positive)")
-    train_c.add_argument("--mirror", action="store_true",
-                         help="mirror a random half of each batch (left-right reflection of the course; doubles the data)")
     train_c.add_argument("--members", type=int, default=1,
                          help="train an ensemble of this many networks (seeds SEED, SEED+1, ...; one validation split) "
                               "whose probabilities are averaged; 1: a single network")
@@ -430,7 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
     eval_c.add_argument("--episodes", type=int, default=200)
     eval_c.add_argument("--data", nargs="+", help="collect-collision folders of fresh episodes (one empty folder: "
                         "--episodes are collected into it first)")
-    eval_c.add_argument("--weights", help="predictor weights (default: shipped for --pilot)")
+    eval_c.add_argument("--weights", help="predictor weights, a registered name or a path (default: shipped for --pilot)")
     eval_c.add_argument("--batches", type=int, default=25_000)
     eval_c.add_argument("--threshold", type=float, default=0.5)
     eval_c.add_argument("--workers", type=int, default=2)
@@ -438,16 +440,32 @@ def build_parser() -> argparse.ArgumentParser:
     eval_c.add_argument("--figure", help="reliability diagram + lead-time histogram PNG")
     eval_c.set_defaults(func=_eval_collision)
 
-    plot = sub.add_parser("plot-episodes", help="top-down plots: who flew where, A* squares and paths")
-    plot.add_argument("--system", required=True)
-    plot.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    plot.add_argument("--out", default="out/episodes.png")
-    plot.add_argument("--depth", choices=["true", "estimated"], default="true")
-    plot.add_argument("--expert", choices=["paper", "improved"], default="improved")
-    plot.add_argument("--trigger", choices=["learned", "corridor"], default="learned")
-    plot.add_argument("--trigger-range", type=float, default=8.0)
-    plot.add_argument("--depth-weights")
-    plot.set_defaults(func=_plot_episodes)
+
+def _add_reproduce(sub) -> None:
+    rep = sub.add_parser("reproduce", help="all the paper's tables from the shipped weights (or --retrain) -> REPORT.md")
+    rep.add_argument("--episodes", type=int, default=1000, help="episodes of hybrid-expert and the final RL policy")
+    rep.add_argument("--other-episodes", type=int, default=1000,
+                     help="episodes of the other rows (hybrid-astar, expert-only, lambda 20/30 estimated, lambda 20 true)")
+    rep.add_argument("--sweep-episodes", type=int, default=100, help="episodes per threshold of the sweep")
+    rep.add_argument("--sweep-thresholds", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9])
+    rep.add_argument("--collision-episodes", type=int, default=1000, help="fresh episodes per collision-predictor evaluation")
+    rep.add_argument("--seed", type=int, default=10_000)
+    rep.add_argument("--workers", type=int, default=2)
+    rep.add_argument("--out", default="out/reproduce")
+    rep.add_argument("--parts", nargs="+", choices=["depth", "policy", "collision", "systems", "sweep"])
+    rep.add_argument("--retrain", action="store_true", help="train every network from scratch first (hours on 2 cores)")
+    rep.add_argument("--weights", nargs="+", help="NAME=PATH overrides; NAME is a registered weights name "
+                     "(depth, policy, policy_l20, collision_rl, collision_rl_4frame, ...: `monoavoid.list_weights()`)")
+    rep.set_defaults(func=_reproduce)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="monoavoid", description=(monoavoid.__doc__ or "").split("\n")[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in (_add_demo, _add_evaluate, _add_plot_episodes, _add_benchmark, _add_depth_commands,
+                _add_policy_commands, _add_collision_commands, _add_reproduce):
+        add(sub)
     return parser
 
 

@@ -26,6 +26,7 @@ from monoavoid.sim.actions import action_to_velocity, velocity_action
 from monoavoid.sim.config import EnvConfig
 from monoavoid.sim.env import StreetCourseEnv
 from monoavoid.sim.pilots import DepthDodgePilot
+from monoavoid.sim.rollout import rollout
 
 log = logging.getLogger(__name__)
 MANIFEST = "manifest.json"
@@ -97,20 +98,19 @@ def fly_course(env: StreetCourseEnv, course_seed: int, config: CollectConfig) ->
     """Fly one course and return its kept frames: images (n, H, W, 3) uint8, depth (n, 9, 16) float32, steps (n,)."""
     rng = np.random.default_rng([course_seed, 7])
     pilot = WeavingPilot(env.config, rng)
-    obs, _ = env.reset(seed=course_seed)
-    pilot.reset(course_seed)
     phase = int(rng.integers(0, config.clip_every))
     images, depths, steps = [], [], []
-    step = 0
-    while True:
-        if (step - phase) % config.clip_every < config.clip_len and step >= phase:
+
+    def keep(obs: dict[str, np.ndarray], action: np.ndarray, controller: str) -> None:
+        step = len(steps_seen)
+        steps_seen.append(step)
+        if step >= phase and (step - phase) % config.clip_every < config.clip_len:
             images.append(obs["image"])
             depths.append(obs["depth"])
             steps.append(step)
-        obs, _, terminated, truncated, _ = env.step(pilot.act(obs))
-        step += 1
-        if terminated or truncated:
-            break
+
+    steps_seen: list[int] = []
+    rollout(env, pilot, course_seed, on_step=keep)
     if not images:
         shape = env.observation_space["image"].shape
         return {"images": np.zeros((0, *shape), np.uint8), "depth": np.zeros((0, *env.config.camera.depth_shape), np.float32),

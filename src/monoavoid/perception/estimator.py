@@ -7,21 +7,17 @@ else fp32; `precision="fp32"` forces fp32. A test checks both agree to within 0.
 from __future__ import annotations
 
 import json
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from monoavoid.perception.network import DepthNet, denormalise_depth, normalise_images
-from monoavoid.weights_io import WeightsError, load_tensors
+from monoavoid.registry import DEFAULT_DEPTH, load_weights
+from monoavoid.weights_io import WeightsError
 
 TRAIN_COMMAND = ("monoavoid collect-depth --out data/depth && monoavoid train-depth --data data/depth --out runs/depth`, "
                  "then pass --weights runs/depth/best.safetensors or copy it to `src/monoavoid/weights/depth.safetensors")
-
-
-def shipped_depth_weights() -> Path:
-    return Path(str(resources.files("monoavoid") / "weights" / "depth.safetensors"))
 
 
 def bf16_supported() -> bool:
@@ -36,8 +32,8 @@ class DepthEstimator:
     """Callable: images (B, H, W, 3) uint8 -> depth (B, 9, 16) float32 metres. Plugs into `DepthEstimate`."""
 
     def __init__(self, weights: str | Path | None = None, precision: str = "auto", threads: int | None = None) -> None:
-        path = Path(weights) if weights is not None else shipped_depth_weights()
-        tensors, sidecar = load_tensors(path, TRAIN_COMMAND)
+        loaded = load_weights(DEFAULT_DEPTH if weights is None else weights, TRAIN_COMMAND)
+        tensors, sidecar, path = loaded.tensors, loaded.sidecar, loaded.path
         config = sidecar.get("config", {})
         self.frames_in = int(config.get("frames_in", 1))
         self.max_depth_m = float(sidecar.get("max_depth_m", 30.0))

@@ -23,8 +23,9 @@ import numpy as np
 import torch
 
 from monoavoid.policy.agent import RainbowAgent, RainbowConfig
-from monoavoid.policy.features import feature_vector
+from monoavoid.features import feature_vector
 from monoavoid.policy.replay import PrioritizedReplay
+from monoavoid.sim.rollout import rollout
 from monoavoid.weights_io import atomic_write_text, git_revision, load_tensors, optimizer_tensors, restore_optimizer, save_tensors
 
 log = logging.getLogger(__name__)
@@ -129,20 +130,28 @@ def _init_eval_worker(depth: str, depth_weights: str | None, penalty: float, ato
                         source=_DepthSource(depth, depth_weights), net=RainbowNet(atoms=atoms))
 
 
+class _GreedyPilot:
+    """The online network, noise off, as a pilot of the discrete env: the action of highest expected return."""
+
+    def __init__(self, net: torch.nn.Module, support: torch.Tensor, source: _DepthSource) -> None:
+        self.net, self.support, self.source = net, support, source
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, np.ndarray]) -> int:
+        features = torch.from_numpy(self.source.features({k: v[None] for k, v in obs.items()}))
+        return int((self.net(features) * self.support).sum(-1).argmax(dim=1)[0])
+
+
 def _eval_episode(task: tuple[int, dict, list[float]]) -> tuple[str, int]:
     seed, weights, support = task
     env, source, net = _EVAL_WORKER["env"], _EVAL_WORKER["source"], _EVAL_WORKER["net"]
     net.load_state_dict(weights)
     net.set_noise(False)
-    support_t = torch.tensor(support)
-    obs, _ = env.reset(seed=seed)
-    with torch.no_grad():
-        while True:
-            features = torch.from_numpy(source.features({k: v[None] for k, v in obs.items()}))
-            action = int(((net(features) * support_t).sum(-1)).argmax(dim=1)[0])
-            obs, _, terminated, truncated, info = env.step(action)
-            if terminated or truncated:
-                return info["outcome"], info["steps"]
+    row = rollout(env, _GreedyPilot(net, torch.tensor(support), source), seed)
+    return row["outcome"], row["steps"]
 
 
 def greedy_evaluation(agent: RainbowAgent, config: TrainPolicyConfig, penalty: float, episodes: int, seed: int) -> dict:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from monoavoid.safety.collection import CollisionData
+from monoavoid.safety.data import CollisionData
 from monoavoid.safety.metrics import alarm_statistics, natural_balance, paper_protocol, protocol_interval, reliability
 from monoavoid.safety.network import AnyCollisionNet
 from monoavoid.safety.training import network_inputs, predict

@@ -2,40 +2,31 @@
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from monoavoid.policy.features import feature_vector
+from monoavoid.features import feature_vector
 from monoavoid.safety.history import FrameHistory
 from monoavoid.safety.network import AnyCollisionNet, CollisionEnsemble, CollisionNet
 from monoavoid.sim.actions import nearest_paper_action
-from monoavoid.weights_io import WeightsError, load_tensors
+from monoavoid.registry import load_weights
+from monoavoid.weights_io import WeightsError
 
 TRAIN_COMMAND = ("monoavoid collect-collision --pilot rl|straight --out data/collision_rl`, then "
                  "`monoavoid train-collision --data data/collision_rl --out runs/collision_rl --export PATH")
-SHIPPED = {"rl": "collision_rl", "straight": "collision_straight"}
-
-
-def shipped_collision_weights(pilot: str) -> Path:
-    """The shipped predictor trained on data flown by `pilot` ("rl" or "straight")."""
-    if pilot not in SHIPPED:
-        raise ValueError(f"no shipped collision predictor for pilot {pilot!r}; choose one of {', '.join(SHIPPED)}")
-    return Path(str(resources.files("monoavoid") / "weights" / f"{SHIPPED[pilot]}.safetensors"))
-
-
 def load_collision_net(weights: str | Path) -> tuple[AnyCollisionNet, dict]:
     """A trained CollisionNet, or a CollisionEnsemble where the sidecar names `members` (in eval mode, with the
     history its sidecar names), and its sidecar."""
-    tensors, sidecar = load_tensors(weights, TRAIN_COMMAND)
+    loaded = load_weights(weights, TRAIN_COMMAND)
+    tensors, sidecar = loaded.tensors, loaded.sidecar
     history = tuple(sidecar.get("history", ()))
     try:
         net = CollisionEnsemble(int(sidecar["members"]), history) if "members" in sidecar else CollisionNet(history=history)
         net.load_state_dict(tensors)
     except (RuntimeError, ValueError) as error:
-        raise WeightsError(f"weights file {weights} is not a collision predictor with the history and members its "
+        raise WeightsError(f"weights file {loaded.path} is not a collision predictor with the history and members its "
                            f"sidecar names ({error}); remake it with `{TRAIN_COMMAND}`") from error
     return net.eval(), sidecar
 

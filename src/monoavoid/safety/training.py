@@ -21,12 +21,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from monoavoid.policy.features import mirror_permutation
-from monoavoid.safety.collection import SOURCE_SHIFT, CollisionData, load_collision_data
+from monoavoid.safety.data import SOURCE_SHIFT, CollisionData, load_collision_data
 from monoavoid.safety.history import check_history, stacked_features
 from monoavoid.safety.metrics import natural_balance, paper_protocol
 from monoavoid.safety.network import AnyCollisionNet, CollisionEnsemble, CollisionNet
-from monoavoid.sim.actions import MIRRORED_PAPER_ACTION
 from monoavoid.weights_io import (atomic_write_text, changed_settings, git_revision, load_tensors, optimizer_tensors,
                                   restore_optimizer, save_tensors)
 
@@ -58,13 +56,6 @@ class TrainCollisionConfig:
     history: tuple[int, ...] = ()
     """Earlier frames the network also reads, in steps before the current one (safety/history.py);
     () is the paper's single-frame network."""
-    cosine: bool = False
-    """Anneal the learning rate to zero over `batches` (cosine) instead of holding it constant. Measured worse
-    here (README, "Collision predictor"): the converged network over-fits the few positive frames; the
-    constant-rate checkpoint kept early generalises better."""
-    mirror: bool = False
-    """Mirror a random half of every batch (y -> -y: depth columns reversed, lateral/roll/yaw signs flipped,
-    LEFT and RIGHT swapped; policy/features.py). The course is left-right symmetric in distribution."""
     members: int = 1
     """1: one network. More: an ensemble of that many, initialised and batched with seeds seed, seed+1, ... and
     validated on the one split of `seed`; their probabilities are averaged (network.CollisionEnsemble)."""
@@ -115,21 +106,6 @@ def predict(net: AnyCollisionNet, features: np.ndarray, actions: np.ndarray, bat
                                                  torch.from_numpy(actions[i:i + batch])).numpy())
     net.train()
     return np.concatenate(out) if out else np.zeros(0, np.float32)
-
-
-class _BatchMirror:
-    """Mirrors the selected rows of a batch (features and intended actions) in place of the originals."""
-
-    def __init__(self, features: int) -> None:
-        order, sign = mirror_permutation(features)
-        self.order, self.sign = torch.from_numpy(order), torch.from_numpy(sign)
-        self.actions = torch.from_numpy(MIRRORED_PAPER_ACTION)
-
-    def __call__(self, features: torch.Tensor, actions: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        features, actions = features.clone(), actions.clone()
-        features[rows] = features[rows][:, self.order] * self.sign
-        actions[rows] = self.actions[actions[rows].long()].to(actions.dtype)
-        return features, actions
 
 
 def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None] | None = None) -> dict:
@@ -247,18 +223,12 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
     val_features = network_inputs(net, val)
     targets = torch.from_numpy(train.labels.astype(np.int64))
     loss_fn = torch.nn.CrossEntropyLoss()
-    mirror = _BatchMirror(features.shape[1]) if config.mirror else None
     writer = SummaryWriter(str(out / "tensorboard"))
     start = time.perf_counter()
     while state["batches"] < config.batches:
         idx = torch.from_numpy(np.concatenate([rng.choice(pos, n_pos), rng.choice(neg, n_neg)]))
         batch_features, batch_actions = features[idx], actions[idx]
-        if mirror is not None:
-            batch_features, batch_actions = mirror(batch_features, batch_actions, torch.from_numpy(rng.random(len(idx)) < 0.5))
         loss = loss_fn(net(batch_features, batch_actions), targets[idx])
-        if config.cosine:
-            for group in optimizer.param_groups:
-                group["lr"] = 0.5 * config.lr * (1 + np.cos(np.pi * state["batches"] / config.batches))
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()

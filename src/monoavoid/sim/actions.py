@@ -78,6 +78,3 @@ def nearest_paper_action(action: np.ndarray) -> int:
     velocity = action_to_velocity(action)
     return int(np.argmin(np.linalg.norm(_TABLE - velocity, axis=1)))
 
-
-MIRRORED_PAPER_ACTION = np.array([PaperAction.RIGHT, PaperAction.FORWARD, PaperAction.LEFT, PaperAction.REVERSE], np.int64)
-"""Index i holds the paper action that the mirror image (y -> -y) of action i is: LEFT and RIGHT swap."""

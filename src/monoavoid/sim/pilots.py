@@ -2,26 +2,18 @@
 
 An action is the velocity env's normalised float32 (3,); `velocity_action(forward_mps, lateral_mps,
 yaw_rate_rps)` builds it from a body-frame command in physical units (lateral left +).
-The evaluation harness and the hybrid switch know only this protocol.
+The episode loop (`sim.rollout`) and the hybrid switch know only this protocol.
 """
 
 from __future__ import annotations
-
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from monoavoid.sim.actions import velocity_action
 from monoavoid.sim.config import EnvConfig
+from monoavoid.sim.rollout import Pilot
 
 MIDDLE_ROWS = slice(3, 6)  # the paper's "middle three rows" of the 9x16 depth map
-
-
-@runtime_checkable
-class Pilot(Protocol):
-    def reset(self, seed: int | None = None) -> None: ...
-
-    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray: ...
 
 
 class StraightPilot:

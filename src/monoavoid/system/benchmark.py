@@ -11,7 +11,6 @@ import platform
 import resource
 import time
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import mujoco
@@ -151,11 +150,9 @@ def run_depth_net_benchmark(batch: int = 8, repeats: int = 30) -> dict | None:
     try:
         import torch
 
-        from monoavoid.perception.estimator import DepthEstimator, shipped_depth_weights
+        from monoavoid.perception.estimator import DepthEstimator
     except ImportError:
         return None
-    if not shipped_depth_weights().exists():
-        return {"depth_net": "no shipped weights"}
     images = np.random.default_rng(0).integers(0, 255, (batch, 144, 256, 3), dtype=np.uint8)
     out = {}
     for precision in ("bf16", "fp32"):
@@ -224,14 +221,15 @@ def run_predictor_benchmark(steps: int = 500, repeats: int = 7) -> dict | None:
     except ImportError:
         return None
     torch.set_num_threads(1)
-    root = Path(str(resources.files("monoavoid") / "weights"))
+    from monoavoid.registry import list_weights
+
     obs = {"depth_estimate": np.full((9, 16), 8.0, np.float32), "kinematics": np.zeros(16, np.float32)}
     forward = np.array([0.75, 0.0, 0.0], np.float32)
     out = {}
     for name in PREDICTORS:
-        if not (root / f"{name}.safetensors").exists():
+        if name not in list_weights():  # the variants live in extras/weights/ of a source checkout
             continue
-        predictor = LearnedPredictor(root / f"{name}.safetensors")
+        predictor = LearnedPredictor(name)
         predictor.reset()
         for _ in range(50):  # fill the history, warm up
             predictor.probability(obs, forward)

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from monoavoid.system.systems import SystemConfig, build_env, build_pilot
+from monoavoid.sim.rollout import rollout
+from monoavoid.system.systems import SystemConfig, make_system
 from monoavoid.weights_io import atomic_write_text, git_revision
 
 log = logging.getLogger(__name__)
@@ -46,46 +47,10 @@ class EvaluateConfig:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
 
 
-def fly_episode(env, pilot, seed: int, record: bool = False) -> dict:
-    """One episode; returns a CSV row (and the trajectory when `record`)."""
-    start = time.perf_counter()
-    unwrapped = env.unwrapped
-    obs, info = env.reset(seed=seed)
-    pilot.reset(seed)
-    xy = [(info["x_m"], info["y_m"])]
-    controllers = []
-    contingency_steps = 0
-    activated_before = False
-    while True:
-        action = pilot.act(obs)
-        hybrid_log = getattr(pilot, "log", None)
-        in_contingency = bool(hybrid_log is not None and hybrid_log.controller and hybrid_log.controller[-1] == "contingency")
-        unwrapped.set_contingency_active(in_contingency)
-        contingency_steps += in_contingency
-        activated_before |= in_contingency
-        obs, _, terminated, truncated, info = env.step(action)
-        if record:
-            xy.append((info["x_m"], info["y_m"]))
-            controllers.append("contingency" if in_contingency else "nominal")
-        if terminated or truncated:
-            break
-    row = {
-        "seed": seed,
-        "outcome": info["outcome"],
-        "steps": info["steps"],
-        "nominal_steps": info["nominal_steps"],
-        "contingency_steps": contingency_steps,
-        "activations": getattr(getattr(pilot, "log", None), "activations", 0),
-        "final_x_m": round(info["x_m"], 3),
-        "collision_with": info.get("collision_with") or "",
-        "collided_after_contingency": int(info["outcome"] == "collision" and activated_before),
-        "wall_s": round(time.perf_counter() - start, 3),
-        "error": "",
-    }
-    if record:
-        row["xy"] = np.asarray(xy)
-        row["controllers"] = controllers
-    return row
+def fly_episode(env, pilot, seed: int) -> dict:
+    """One episode through `rollout`, as a CSV row."""
+    row = rollout(env, pilot, seed)
+    return {**{k: row[k] for k in FIELDS if k in row}, "error": ""}
 
 
 def _maybe_crash_for_test(seed: int) -> None:
@@ -106,8 +71,7 @@ def _worker(config: SystemConfig, tasks: mp.Queue, results: mp.Queue) -> None:
     # One thread per worker: W workers with torch's default of one thread per core oversubscribe the cores
     # (measured: true-depth rl episodes, which load no depth CNN to set it, ran 8x slower with 2 workers).
     torch.set_num_threads(1)
-    env = build_env(config)
-    pilot = build_pilot(config, env.unwrapped.config)
+    env, pilot = make_system(config)
     parent = mp.parent_process()
     while True:
         # Checked before every episode, not only when the queue is empty: every seed is queued up front, so a
@@ -128,8 +92,7 @@ def _worker(config: SystemConfig, tasks: mp.Queue, results: mp.Queue) -> None:
         except Exception:  # noqa: BLE001 - report any failure with its seed; the parent reruns it once
             results.put({"seed": seed, "outcome": "error", "error": traceback.format_exc(limit=3)})
             env.close()
-            env = build_env(config)
-            pilot = build_pilot(config, env.unwrapped.config)
+            env, pilot = make_system(config)
     env.close()
 
 
@@ -298,14 +261,12 @@ def record_episodes(system: SystemConfig, seeds: list[int]) -> list[dict]:
     """Fly `seeds` in this process and keep what `plot_controlled_episodes` draws."""
     from monoavoid.contingency.astar import AStarPlanner
 
-    env = build_env(system)
-    pilot = build_pilot(system, env.unwrapped.config)
+    env, pilot = make_system(system)
     episodes = []
     try:
         for seed in seeds:
-            row = fly_episode(env, pilot, seed, record=True)
-            xy, controllers = row["xy"], row["controllers"]
-            episode = {**row, "cars": [car.footprint() for car in env.unwrapped.layout.cars], "plans": []}
+            episode = {**rollout(env, pilot, seed, record=True), "plans": []}
+            xy, controllers = episode["xy"], episode["controllers"]
             contingency = getattr(pilot, "contingency", None)
             if isinstance(contingency, AStarPlanner):
                 # World x where each activation began (the planner dead-reckons x from there).

@@ -28,15 +28,11 @@ class StepLog:
 
 
 class HybridPilot:
-    """`act(obs)` returns the action to fly; `in_contingency` says who flies it (the env's timeout needs it)."""
+    """`act(obs)` returns the action to fly; `controller` says who chose it ("nominal" or "contingency"), which
+    `rollout` reads to keep contingency steps out of the env's nominal-step timeout."""
 
     def __init__(self, nominal: Pilot, predictor: CollisionPredictor, contingency: ContingencyPolicy,
-                 threshold: float = 0.5, max_contingency_steps: int = 150, fresh_history_at_handback: bool = False) -> None:
-        """`fresh_history_at_handback`: at each hand-back, a predictor that remembers earlier frames (`reset()`)
-        forgets the contingency's flight, so its first decision reads the frame of the hand-back alone (standing in
-        for the earlier ones, as at an episode's start). An experiment, off by default: meant to keep frames of
-        the contingency's manoeuvre (unlike the predictor's RL-only training data) out of its decisions, it did
-        not lower collisions on validation courses (README, "Hybrid system")."""
+                 threshold: float = 0.5, max_contingency_steps: int = 150) -> None:
         if not 0.0 <= threshold <= 1.0:
             raise ValueError(f"threshold must lie in [0, 1], got {threshold}")
         self.nominal = nominal
@@ -44,10 +40,15 @@ class HybridPilot:
         self.contingency = contingency
         self.threshold = threshold
         self.max_contingency_steps = max_contingency_steps
-        self.fresh_history_at_handback = fresh_history_at_handback
         self.log = StepLog()
         self.in_contingency = False
+        self.controller = "nominal"
         self._contingency_steps = 0
+
+    @property
+    def activations(self) -> int:
+        """Hand-overs to the contingency so far this episode."""
+        return self.log.activations
 
     def reset(self, seed: int | None = None) -> None:
         self.nominal.reset(seed)
@@ -56,6 +57,7 @@ class HybridPilot:
                 part.reset()  # parts that keep state across steps start each episode afresh
         self.log = StepLog()
         self.in_contingency = False
+        self.controller = "nominal"
         self._contingency_steps = 0
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
@@ -68,6 +70,7 @@ class HybridPilot:
                 self.log.activations += 1
                 self.contingency.start(obs)
             else:
+                self.controller = "nominal"
                 self.log.controller.append("nominal")
                 self.log.probability.append(p)
                 return intended
@@ -77,10 +80,9 @@ class HybridPilot:
                 self.predictor.observe(obs)  # its earlier frames stay this episode's own
         action = self.contingency.act(obs)
         self._contingency_steps += 1
+        self.controller = "contingency"
         self.log.controller.append("contingency")
         self.log.probability.append(p)
         if self.contingency.finished or self._contingency_steps >= self.max_contingency_steps:
             self.in_contingency = False  # the nominal pilot flies the next step
-            if self.fresh_history_at_handback and hasattr(self.predictor, "reset"):
-                self.predictor.reset()
         return action

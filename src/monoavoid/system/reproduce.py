@@ -86,10 +86,12 @@ class ReproduceConfig:
 
 
 def shipped_weights() -> dict[str, str]:
-    from importlib import resources
+    """The registry's file of every name the report reads that it knows (the Table 5 variants live in
+    extras/weights/ of a source checkout; a wheel install lacks them)."""
+    from monoavoid.registry import list_weights, weights_path
 
-    root = resources.files("monoavoid") / "weights"
-    return {name: str(root / f"{name}.safetensors") for name in WEIGHT_NAMES}
+    available = set(list_weights())
+    return {name: str(weights_path(name)) for name in WEIGHT_NAMES if name in available}
 
 
 def retrain_all(config: ReproduceConfig, progress: Callable[[str], None]) -> dict[str, str]:
@@ -97,7 +99,7 @@ def retrain_all(config: ReproduceConfig, progress: Callable[[str], None]) -> dic
     from monoavoid.perception.collection import CollectConfig, collect_depth
     from monoavoid.perception.training import TrainDepthConfig, export_depth_weights, train_depth
     from monoavoid.policy.training import TrainPolicyConfig, export_policy, train_policy
-    from monoavoid.safety.collection import CollectCollisionConfig, collect_collision
+    from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
     from monoavoid.safety.training import TrainCollisionConfig, export_collision_weights, train_collision
 
     runs = Path(config.runs_dir)
@@ -177,9 +179,11 @@ def reproduce(config: ReproduceConfig, progress: Callable[[str], None] = print) 
     if config.retrain:
         weights.update(retrain_all(config, progress))
     weights.update(config.weights)
-    missing = [f"{name} ({path})" for name, path in weights.items() if not Path(path).exists()]
+    missing = [name for name in WEIGHT_NAMES if name not in weights] + [
+        f"{name} ({path})" for name, path in weights.items() if not Path(path).exists()]
     if missing:
-        raise FileNotFoundError(f"weights not found: {', '.join(missing)}; reinstall the package or pass --retrain")
+        raise FileNotFoundError(f"weights not found: {', '.join(missing)}; run from a source checkout (the Table 5 "
+                                "variants live in extras/weights/), pass --weights NAME=PATH, or --retrain")
     results: dict = {"config": asdict(config), "weights": weights, "machine": machine_description(),
                      "git_revision": git_revision(), "wall_clock_s": {}}
     if "depth" in config.parts:
@@ -216,7 +220,8 @@ def reproduce(config: ReproduceConfig, progress: Callable[[str], None] = print) 
         results["wall_clock_s"]["policy"] = time.perf_counter() - start
     if "collision" in config.parts:
         start = time.perf_counter()
-        from monoavoid.safety.collection import CollectCollisionConfig, collect_collision, load_collision_data
+        from monoavoid.safety.data import load_collision_data
+        from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
         from monoavoid.safety.evaluation import collision_figure, evaluate_collision, load_net
 
         results["collision"] = {}

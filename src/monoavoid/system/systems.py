@@ -1,31 +1,41 @@
-"""Build the systems `monoavoid evaluate --system` flies: a pilot (maybe hybrid) and the env it flies.
+"""`make_system`: the one builder of an env and the pilot that flies it, for every system by name.
 
-Every system is a pilot over the velocity env. `--depth estimated` wraps the env with the depth CNN and points
-every depth reader (contingency, trigger) at `depth_estimate`; `--depth true` reads the true map.
+Every system is a pilot over the velocity env. `depth="estimated"` wraps the env with the depth CNN and points
+every depth reader (policy, predictor, contingency, trigger) at `depth_estimate`; `depth="true"` reads the true
+map. The CLI, evaluation workers, data collectors, the demo and the tests all build through here.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 from monoavoid.contingency.astar import AStarPlanner
 from monoavoid.contingency.expert import make_expert
 from monoavoid.contingency.trigger import CorridorTrigger
+from monoavoid.registry import DEFAULT_POLICY, DEFAULT_PREDICTOR
 from monoavoid.sim.config import EnvConfig
 from monoavoid.sim.env import StreetCourseEnv
-from monoavoid.sim.pilots import DepthDodgePilot, Pilot, StraightPilot
+from monoavoid.sim.pilots import DepthDodgePilot, StraightPilot
+from monoavoid.sim.rollout import Pilot
 from monoavoid.sim.wrappers import depth_key
 from monoavoid.system.hybrid import HybridPilot
 
 SYSTEMS = ("straight", "dodge", "expert-only", "astar-only", "rl", "hybrid-expert", "hybrid-astar")
+"""straight: 3 m/s ahead; dodge: a scripted depth-map dodger; expert-only / astar-only: the straight pilot
+guarded by the predictor, with the expert or A* as contingency; rl: the Rainbow policy alone; hybrid-expert /
+hybrid-astar: the Rainbow policy guarded by the predictor (the paper's systems)."""
 TRIGGERS = ("learned", "corridor")
+DEPTHS = ("estimated", "true")
+EXPERTS = ("paper", "improved")
 
 
 @dataclass(frozen=True)
 class SystemConfig:
-    system: str = "expert-only"
-    depth: str = "true"
-    """"true" (the env's depth) or "estimated" (the depth CNN's)."""
+    system: str = "hybrid-expert"
+    """One of SYSTEMS."""
+    depth: str = "estimated"
+    """"estimated" (the depth CNN's, the paper's system) or "true" (the env's depth)."""
     expert: str = "improved"
     """"paper" (Algorithm 1) or "improved" (corridor-clearing)."""
     trigger: str = "learned"
@@ -33,30 +43,36 @@ class SystemConfig:
     "corridor": the geometric stand-in (obstacle in the drone's corridor nearer than `trigger_range_m`)."""
     trigger_range_m: float = 8.0
     threshold: float = 0.5
+    """P(collision) above which the contingency takes over."""
     depth_weights: str | None = None
+    """Depth CNN weights (name or path; default: the registry's "depth")."""
     policy_weights: str | None = None
-    """Rainbow weights for `rl` and the hybrids (default: the shipped policy for the depth mode)."""
-    forward_margin: float | None = None
-    """RL pilot: fly FORWARD unless another action's expected return is larger by more than this (None: the
-    policy sidecar's value, 0 if it has none; 0 = plain argmax)."""
+    """Rainbow weights for `rl` and the hybrids (name or path; default: the shipped policy for the depth mode)."""
     collision_weights: str | None = None
-    """Collision predictor weights (default: the shipped one for the nominal pilot)."""
-    fresh_history_at_handback: bool = False
-    """A predictor with earlier frames forgets them at each hand-back (HybridPilot says why)."""
+    """Collision predictor weights (name or path; default: the shipped one for the nominal pilot)."""
 
     def __post_init__(self) -> None:
         if self.system not in SYSTEMS:
             raise ValueError(f"unknown system {self.system!r}; choose one of {', '.join(SYSTEMS)}")
-        if self.depth not in ("true", "estimated"):
-            raise ValueError(f"depth must be 'true' or 'estimated', got {self.depth!r}")
-        if self.expert not in ("paper", "improved"):
+        if self.depth not in DEPTHS:
+            raise ValueError(f"depth must be 'estimated' or 'true', got {self.depth!r}")
+        if self.expert not in EXPERTS:
             raise ValueError(f"expert must be 'paper' or 'improved', got {self.expert!r}")
         if self.trigger not in TRIGGERS:
             raise ValueError(f"trigger must be one of {', '.join(TRIGGERS)}, got {self.trigger!r}")
+        if not 0.0 <= self.threshold <= 1.0:  # also refuses NaN
+            raise ValueError(f"threshold must lie in [0, 1], got {self.threshold}")
+        if not self.trigger_range_m > 0:
+            raise ValueError(f"trigger_range_m must be > 0 m, got {self.trigger_range_m}")
+
+    @property
+    def nominal(self) -> str:
+        """The pilot the system is built around: "rl" or "straight" (whose flights its predictor learned from)."""
+        return "rl" if self.system in ("rl", "hybrid-expert", "hybrid-astar") else "straight"
 
 
-def build_env(config: SystemConfig, env_config: EnvConfig | None = None):
-    env = StreetCourseEnv(env_config)
+def _env(config: SystemConfig, course: EnvConfig | None, render_mode: str | None) -> Any:
+    env = StreetCourseEnv(course, render_mode=render_mode)
     if config.depth == "estimated":
         from monoavoid.perception.estimator import with_estimated_depth
 
@@ -65,39 +81,48 @@ def build_env(config: SystemConfig, env_config: EnvConfig | None = None):
 
 
 def _rl_pilot(config: SystemConfig, key: str) -> Pilot:
-    from monoavoid.policy.pilot import RLPilot, default_policy_weights
+    from monoavoid.policy.pilot import RLPilot
 
-    return RLPilot(config.policy_weights or default_policy_weights(config.depth), depth_key=key,
-                   forward_margin=config.forward_margin)
+    return RLPilot(config.policy_weights or DEFAULT_POLICY[config.depth], depth_key=key)
 
 
-def _trigger(config: SystemConfig, env_config: EnvConfig, key: str, nominal: str):
+def _trigger(config: SystemConfig, env_config: EnvConfig, key: str) -> Any:
     if config.trigger == "corridor":
         return CorridorTrigger(env_config, depth_key=key, range_m=config.trigger_range_m)
-    from monoavoid.safety.predictor import LearnedPredictor, shipped_collision_weights
+    from monoavoid.safety.predictor import LearnedPredictor
 
-    return LearnedPredictor(config.collision_weights or shipped_collision_weights(nominal), depth_key=key)
+    return LearnedPredictor(config.collision_weights or DEFAULT_PREDICTOR[config.nominal], depth_key=key)
 
 
-def build_pilot(config: SystemConfig, env_config: EnvConfig | None = None) -> Pilot:
-    env_config = env_config or EnvConfig()
+def _pilot(config: SystemConfig, env_config: EnvConfig) -> Pilot:
     key = depth_key(config.depth)
     if config.system == "straight":
         return StraightPilot()
-    if config.system == "rl":
-        return _rl_pilot(config, key)
     if config.system == "dodge":
         return DepthDodgePilot(env_config, depth_key=key)
-    expert = make_expert(config.expert, env_config, key)
-    if config.system == "expert-only":
-        return HybridPilot(StraightPilot(), _trigger(config, env_config, key, "straight"), expert, config.threshold)
-    if config.system == "astar-only":
-        return HybridPilot(StraightPilot(), _trigger(config, env_config, key, "straight"), AStarPlanner(env_config, key),
-                           config.threshold)
-    if config.system == "hybrid-expert":
-        return HybridPilot(_rl_pilot(config, key), _trigger(config, env_config, key, "rl"), expert, config.threshold,
-                           fresh_history_at_handback=config.fresh_history_at_handback)
-    if config.system == "hybrid-astar":
-        return HybridPilot(_rl_pilot(config, key), _trigger(config, env_config, key, "rl"), AStarPlanner(env_config, key),
-                           config.threshold, fresh_history_at_handback=config.fresh_history_at_handback)
-    raise ValueError(f"system {config.system!r} is not buildable")
+    nominal = _rl_pilot(config, key) if config.nominal == "rl" else StraightPilot()
+    if config.system == "rl":
+        return nominal
+    if config.system in ("expert-only", "hybrid-expert"):
+        contingency: Any = make_expert(config.expert, env_config, key)
+    else:
+        contingency = AStarPlanner(env_config, key)
+    return HybridPilot(nominal, _trigger(config, env_config, key), contingency, config.threshold)
+
+
+def make_system(name: str | SystemConfig = "hybrid-expert", depth: str | None = None, course: EnvConfig | None = None,
+                render_mode: str | None = None, **options: Any) -> tuple[Any, Pilot]:
+    """The env and the pilot of system `name` (one of SYSTEMS), ready for `rollout(env, pilot, seed)`.
+
+    Args:
+        name: a system name, or a whole SystemConfig (then `depth` and `options` override its fields).
+        depth: "estimated" (the depth CNN reads the camera; the paper's system and the default) or "true".
+        course: the EnvConfig of the course, drone and camera (default: the paper's street).
+        render_mode: "rgb_array" for `env.render()` frames (camera beside a chase view), or None.
+        **options: any other SystemConfig field (expert, trigger, threshold, policy_weights, ...).
+    """
+    if depth is not None:
+        options["depth"] = depth
+    config = replace(name, **options) if isinstance(name, SystemConfig) else SystemConfig(system=name, **options)
+    env = _env(config, course, render_mode)
+    return env, _pilot(config, env.unwrapped.config)

@@ -1,0 +1,82 @@
+"""The weights registry: every trained network by name, the one place that knows where weights files live.
+
+`list_weights()` names them; `weights_path(name)` finds the file (a registered name or a path to a
+`.safetensors` file of the user's own); `load_weights(name)` reads its tensors and sidecar. The pilots, the
+predictor and the depth estimator take a name or a path and resolve it here.
+
+Two folders are searched: the package's `weights/` (in the wheel: what the systems fly) and, in a source
+checkout, `extras/weights/` beside `src/` (variants only Table 5 and the docs need; `monoavoid reproduce` finds
+them there, or re-makes them with the command their sidecar names).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from monoavoid.weights_io import WeightsError, load_tensors
+
+PACKAGE_DIR = Path(str(resources.files("monoavoid") / "weights"))
+EXTRAS_DIR = Path(__file__).resolve().parents[2] / "extras" / "weights"
+
+DEFAULT_POLICY = {"estimated": "policy", "true": "policy_true_l20"}
+"""The Rainbow policy each depth mode flies by default: the final lambda-40 policy trained on estimated depth,
+and the lambda-20 policy trained on true depth."""
+DEFAULT_PREDICTOR = {"rl": "collision_rl", "straight": "collision_straight"}
+"""The collision predictor guarding each nominal pilot, trained on that pilot's flights."""
+DEFAULT_DEPTH = "depth"
+
+_KINDS = (("collision_", "collision predictor"), ("policy", "rainbow policy"), ("depth", "depth cnn"))
+
+
+def weights_kind(name: str) -> str:
+    """"depth cnn", "rainbow policy" or "collision predictor", from the name's prefix."""
+    for prefix, kind in _KINDS:
+        if name.startswith(prefix):
+            return kind
+    return "unknown"
+
+
+def _folders() -> list[Path]:
+    return [folder for folder in (PACKAGE_DIR, EXTRAS_DIR) if folder.is_dir()]
+
+
+def list_weights(kind: str | None = None) -> list[str]:
+    """Registered weights names (sorted), optionally only those of one kind ("depth cnn", "rainbow policy",
+    "collision predictor")."""
+    names = {path.stem for folder in _folders() for path in folder.glob("*.safetensors")}
+    return sorted(name for name in names if kind is None or weights_kind(name) == kind)
+
+
+def weights_path(name_or_path: str | Path) -> Path:
+    """The file of a registered name, or `name_or_path` itself when it names a file; WeightsError otherwise."""
+    text = str(name_or_path)
+    if text.endswith(".safetensors") or "/" in text or Path(text).is_file():
+        return Path(text)
+    for folder in _folders():
+        candidate = folder / f"{text}.safetensors"
+        if candidate.is_file():
+            return candidate
+    raise WeightsError(f"no weights named {text!r}; registered: {', '.join(list_weights())} "
+                       "(or pass a path to a .safetensors file)")
+
+
+@dataclass(frozen=True)
+class Weights:
+    """A weights file as read: its tensors and its sidecar (config, data, seeds, metrics, git revision)."""
+
+    name: str
+    kind: str
+    path: Path
+    tensors: dict[str, Any]
+    sidecar: dict[str, Any]
+
+
+def load_weights(name_or_path: str | Path, how_to_make: str = "") -> Weights:
+    """Read a registered (or user's) weights file; WeightsError naming the file and how to make it."""
+    path = weights_path(name_or_path)
+    how = how_to_make or "monoavoid reproduce --retrain"
+    tensors, sidecar = load_tensors(path, how)
+    return Weights(path.stem, weights_kind(path.stem), path, tensors, sidecar)

@@ -1,0 +1,78 @@
+"""The collision predictor's data set: shards written by `monoavoid collect-collision`
+(`monoavoid.system.collect_collision`), read back with labels made at load time (`labels.episode_labels`), so the
+horizon can change without recollecting.
+
+A shard (`shard_NNNNN.npz`) holds whole episodes: per step the 160-vector the pilot saw (`features`), the paper
+action nearest to what it flew (`actions`), whether that step ended in a collision (`collided`), the course seed
+(`episode`) and the step index (`step`); and one `outcome` per episode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from monoavoid.safety.labels import HORIZON_STEPS, episode_labels
+
+SOURCE_SHIFT = 40  # episode ids of the n-th folder loaded together are course seed + (n << 40)
+
+
+def shard_name(index: int) -> str:
+    return f"shard_{index:05d}.npz"
+
+
+def shard_ok(path: Path) -> bool:
+    if not path.exists():
+        return False
+    try:
+        with np.load(path) as shard:
+            return "features" in shard and len(shard["features"]) > 0
+    except (OSError, ValueError, EOFError):
+        return False
+
+
+@dataclass
+class CollisionData:
+    features: np.ndarray  # [N, 160] float32
+    actions: np.ndarray  # [N] int64 paper action index
+    collided: np.ndarray  # [N] bool: this step ended in a collision
+    episode: np.ndarray  # [N] episode id: course seed + (index of the source folder << 40), unique across folders
+    step: np.ndarray  # [N]
+    labels: np.ndarray  # [N] bool: collision within the horizon
+    outcomes: dict[int, str]  # episode id -> outcome
+
+    @property
+    def episodes(self) -> int:
+        return len(self.outcomes)
+
+    def subset(self, mask: np.ndarray) -> CollisionData:
+        seeds = set(np.unique(self.episode[mask]).tolist())
+        return CollisionData(self.features[mask], self.actions[mask], self.collided[mask], self.episode[mask],
+                             self.step[mask], self.labels[mask], {s: o for s, o in self.outcomes.items() if s in seeds})
+
+
+def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS) -> CollisionData:
+    """All shards of one or more `collect-collision` folders, with labels for `horizon`."""
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("features", "actions", "collided", "episode", "step")}
+    outcomes: dict[int, str] = {}
+    for source, folder in enumerate(dirs):
+        folder = Path(folder)
+        files = sorted(folder.glob("shard_*.npz"))
+        if not files:
+            raise FileNotFoundError(f"no collision shards in {folder}; make them with "
+                                    f"`monoavoid collect-collision --pilot rl|straight --out {folder}`")
+        for file in files:
+            with np.load(file) as shard:
+                for key in parts:
+                    parts[key].append(shard[key])
+                parts["episode"][-1] = parts["episode"][-1] + (source << SOURCE_SHIFT)
+                episode = parts["episode"][-1]
+                starts = np.flatnonzero(np.r_[True, np.diff(episode) != 0])
+                for seed, outcome in zip(episode[starts], shard["outcome"]):
+                    outcomes[int(seed)] = str(outcome)
+    arrays = {k: np.concatenate(v) for k, v in parts.items()}
+    labels = episode_labels(arrays["collided"], arrays["episode"], horizon)
+    return CollisionData(arrays["features"], arrays["actions"].astype(np.int64), arrays["collided"].astype(bool),
+                         arrays["episode"], arrays["step"], labels, outcomes)

@@ -1,0 +1,152 @@
+"""`monoavoid collect-collision`: fly a pilot with no predictor and store, per step, the 160-vector the pilot
+saw, the paper action it chose and whether that step ended in a collision (format: `safety.data`).
+
+Shards of `episodes_per_shard` consecutive course seeds are written atomically by spawned workers, each of which
+builds its env and pilot once (`make_system`) and flies its episodes through `rollout`; a rerun with the same
+settings skips shards already on disk, so an interrupted collection resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing as mp
+import os
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from monoavoid.features import feature_vector
+from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_POLICY, weights_path
+from monoavoid.safety.data import load_collision_data, shard_name, shard_ok
+from monoavoid.sim.actions import nearest_paper_action
+from monoavoid.sim.rollout import rollout
+from monoavoid.sim.wrappers import depth_key
+from monoavoid.system.systems import DEPTHS, SystemConfig, make_system
+
+log = logging.getLogger(__name__)
+MANIFEST = "manifest.json"
+FORMAT_VERSION = 1
+PILOTS = ("rl", "straight")
+
+
+@dataclass(frozen=True)
+class CollectCollisionConfig:
+    pilot: str = "rl"
+    """"rl" (the shipped Rainbow policy for the depth mode) or "straight" (3 m/s forward)."""
+    episodes: int = 1000
+    seed: int = 0
+    out_dir: str = "data/collision_rl"
+    depth: str = "estimated"
+    """Depth the pilot and the stored features read: "estimated" (the depth CNN) or "true"."""
+    workers: int = 2
+    episodes_per_shard: int = 10
+    policy_weights: str | None = None
+    depth_weights: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.pilot not in PILOTS:
+            raise ValueError(f"pilot must be one of {', '.join(PILOTS)}, got {self.pilot!r}")
+        if self.depth not in DEPTHS:
+            raise ValueError(f"depth must be 'true' or 'estimated', got {self.depth!r}")
+        if self.episodes < 1 or self.workers < 1 or self.episodes_per_shard < 1:
+            raise ValueError("episodes, workers and episodes_per_shard must all be >= 1")
+
+    @property
+    def system(self) -> SystemConfig:
+        """The system that flies: the pilot alone (no predictor, no contingency)."""
+        return SystemConfig(system=self.pilot, depth=self.depth, policy_weights=self.policy_weights,
+                            depth_weights=self.depth_weights)
+
+
+def fly_and_record(env: Any, pilot: Any, seed: int, key: str) -> dict[str, np.ndarray]:
+    """One episode of `pilot` on course `seed`: per-step features, actions and collision flags."""
+    features, actions = [], []
+
+    def record(obs: dict[str, np.ndarray], action: np.ndarray, controller: str) -> None:
+        features.append(feature_vector(obs[key], obs["kinematics"]))
+        actions.append(nearest_paper_action(action))
+
+    row = rollout(env, pilot, seed, on_step=record)
+    n = len(actions)
+    collided = np.zeros(n, bool)
+    collided[-1] = row["outcome"] == "collision"
+    return {"features": np.asarray(features, np.float32), "actions": np.asarray(actions, np.int8),
+            "collided": collided, "episode": np.full(n, seed, np.int64), "step": np.arange(n, dtype=np.int32),
+            "outcome": np.array([row["outcome"]])}
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(config: CollectCollisionConfig) -> None:
+    import torch
+
+    import monoavoid  # noqa: F401 - GL backend
+
+    torch.set_num_threads(1)
+    env, pilot = make_system(config.system)
+    _WORKER.update(env=env, pilot=pilot, key=depth_key(config.depth), config=config)
+
+
+def _collect_shard(index: int) -> tuple[int, int, int]:
+    config: CollectCollisionConfig = _WORKER["config"]
+    first = config.seed + index * config.episodes_per_shard
+    last = min(config.seed + config.episodes, first + config.episodes_per_shard)
+    episodes = [fly_and_record(_WORKER["env"], _WORKER["pilot"], seed, _WORKER["key"]) for seed in range(first, last)]
+    arrays = {key: np.concatenate([e[key] for e in episodes]) for key in episodes[0]}
+    out = Path(config.out_dir)
+    tmp = out / (shard_name(index) + ".tmp")
+    with open(tmp, "wb") as handle:
+        np.savez(handle, **arrays)
+    os.replace(tmp, out / shard_name(index))
+    return index, len(arrays["actions"]), int(arrays["collided"].sum())
+
+
+def _resolved(config: CollectCollisionConfig) -> dict:
+    """The config with default weights spelled out, so that "shipped" and its path compare equal."""
+    values = asdict(config)
+    policy = weights_path(config.policy_weights or DEFAULT_POLICY[config.depth])
+    values["policy_weights"] = str(policy.resolve()) if config.pilot == "rl" else None
+    values["depth_weights"] = (str(weights_path(config.depth_weights or DEFAULT_DEPTH).resolve())
+                               if config.depth == "estimated" else None)
+    return values
+
+
+def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
+    path = out / MANIFEST
+    wanted = {"version": FORMAT_VERSION, "config": _resolved(config)}
+    if path.exists():
+        previous = json.loads(path.read_text())
+        for key in ("pilot", "seed", "depth", "episodes_per_shard", "policy_weights", "depth_weights"):
+            if previous.get("config", {}).get(key) != wanted["config"][key]:
+                raise ValueError(f"{out} was collected with {key}={previous.get('config', {}).get(key)!r}, not "
+                                 f"{wanted['config'][key]!r}; resume with the same settings or collect into a new folder")
+    tmp = path.with_name(MANIFEST + ".tmp")
+    tmp.write_text(json.dumps(wanted, indent=2))
+    os.replace(tmp, path)
+
+
+def collect_collision(config: CollectCollisionConfig, progress: Callable[[int, int], None] | None = None) -> dict:
+    """Collect (or resume) all shards; returns {"episodes", "frames", "positive_frames", "collisions"}."""
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_manifest(out, config)
+    shards = -(-config.episodes // config.episodes_per_shard)
+    todo = [i for i in range(shards) if not shard_ok(out / shard_name(i))]
+    log.info("%d of %d shards to collect in %s", len(todo), shards, out)
+    done = shards - len(todo)
+    if todo:
+        workers = min(config.workers, len(todo))
+        context = mp.get_context("spawn")
+        with context.Pool(workers, initializer=_init_worker, initargs=(config,)) as pool:
+            for _ in pool.imap_unordered(_collect_shard, todo):
+                done += 1
+                if progress is not None:
+                    progress(done, shards)
+    data = load_collision_data(out)
+    return {"episodes": data.episodes, "frames": len(data.labels), "positive_frames": int(data.labels.sum()),
+            "collisions": int(data.collided.sum())}

@@ -35,7 +35,8 @@ The last step's `info["outcome"]` says which.
 
 ## Arguments
 `config: EnvConfig` or flat keyword overrides of its fields (`collision_penalty=30`, `track_half_width_m=4`),
-`render_mode="rgb_array"` for `render()` (camera view beside a chase view).
+`render_mode="rgb_array"` for `render()` (camera view beside a chase view), one frame per control step
+(`metadata["render_fps"]` = 1 / control_dt_s); `monoavoid.write_video(frames, "out.mp4")` writes them.
 `reset(options={"car_lateral_m": [...], "car_yaw_deg": [...]})` pins the cars.
 
 ## Version History
@@ -82,6 +83,8 @@ class StreetCourseEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.config = config
         self.render_mode = render_mode
+        # Frames come one per control step: a video of them plays in real time at 1 / control_dt_s.
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / config.control_dt_s)}
         xml, assets = build_scene_xml(config)
         self.model = mujoco.MjModel.from_xml_string(xml, assets)
         self.data = mujoco.MjData(self.model)

@@ -147,8 +147,9 @@ def run_monoavoid(steps: int, eval_every: int, eval_episodes: int, envs: int, se
     summary = train_policy(config)
     # train_policy's wall_s includes its greedy evaluations (tianshou's figure leaves them out), so this
     # rate understates ours.
-    return {"implementation": "monoavoid lean Rainbow", "env_steps": summary["env_steps"], "train_wall_s": summary["wall_s"],
-            "total_wall_s": time.perf_counter() - start, "env_steps_per_s": summary["env_steps"] / summary["wall_s"],
+    return {"implementation": "monoavoid lean Rainbow", "env_steps": summary["env_steps"],
+            "train_wall_s": summary["wall_s"], "total_wall_s": time.perf_counter() - start,
+            "env_steps_per_s": summary["env_steps"] / summary["wall_s"],
             "evaluations": summary["evaluations"]}
 
 

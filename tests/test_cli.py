@@ -1,12 +1,12 @@
 import json
 
-import pytest
-
 import imageio.v3 as iio
+import pytest
 
 from monoavoid.cli import main
 
 
+@pytest.mark.slow
 def test_demo_writes_video_plot_and_summary(tmp_path, capsys):
     args = ["demo", "--seed", "0", "--out", str(tmp_path), "--format", "mp4"]  # default: the hybrid system
     assert main(args) == 0
@@ -20,6 +20,7 @@ def test_demo_writes_video_plot_and_summary(tmp_path, capsys):
     assert (tmp_path / "demo_hybrid-expert_estimated_seed0_topdown.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_demo_of_expert_only_shows_the_contingency_taking_over(tmp_path):
     args = ["demo", "--system", "expert-only", "--depth", "true", "--seed", "0", "--out", str(tmp_path), "--format", "gif"]
     assert main(args) == 0
@@ -45,6 +46,7 @@ def test_benchmark_writes_json(tmp_path):
 
 
 
+@pytest.mark.slow
 def test_evaluate_writes_contract_fields_and_resumes(tmp_path, capsys):
     out = tmp_path / "straight.json"
     args = ["evaluate", "--system", "straight", "--episodes", "2", "--seed", "5", "--workers", "1", "--json", str(out)]
@@ -75,6 +77,7 @@ def test_evaluate_rejects_unknown_system(capsys):
     assert "invalid choice: 'teleport'" in err and "hybrid-expert" in err  # names the choices
 
 
+@pytest.mark.slow
 def test_workers_of_a_killed_evaluation_stop(tmp_path):
     import os
     import signal
@@ -105,6 +108,7 @@ def test_workers_of_a_killed_evaluation_stop(tmp_path):
     assert not alive, f"workers {alive} kept flying the queued courses after their evaluation was killed"
 
 
+@pytest.mark.slow
 def test_evaluate_reruns_an_episode_whose_worker_died(tmp_path, monkeypatch, capsys):
     marker = tmp_path / "crashed"
     monkeypatch.setenv("MONOAVOID_CRASH_ONCE", f"6:{marker}")  # the worker dies as it starts course 6

@@ -30,7 +30,7 @@ def test_online_stacking_matches_the_offline_one():
     frames = rng.normal(size=(40, 160)).astype(np.float32)
     offline = stacked_features(frames, np.arange(40), (10, 20))
     history = FrameHistory((20, 10))
-    for episode in range(2):  # reset starts afresh
+    for _episode in range(2):  # reset starts afresh
         history.reset()
         for t in range(40):
             history.push(frames[t])

@@ -7,8 +7,14 @@ import pytest
 import torch
 
 from monoavoid.safety.labels import collision_labels, episode_labels
-from monoavoid.safety.metrics import (alarm_statistics, average_precision, natural_balance, paper_protocol,
-                                      protocol_interval, roc_auc)
+from monoavoid.safety.metrics import (
+    alarm_statistics,
+    average_precision,
+    natural_balance,
+    paper_protocol,
+    protocol_interval,
+    roc_auc,
+)
 from monoavoid.safety.network import CollisionNet
 from monoavoid.sim.actions import PaperAction, nearest_paper_action, paper_action_to_velocity, velocity_action
 

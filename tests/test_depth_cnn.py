@@ -47,15 +47,14 @@ def test_history_indices_stay_inside_a_clip():
     assert history_indices(data, 3).tolist() == [[0, 0, 0], [0, 0, 1], [0, 1, 2], [3, 3, 3], [3, 3, 4], [5, 5, 5]]
 
 
+@pytest.mark.slow
 def test_collection_resumes_to_the_same_data(tmp_path):
     whole = tmp_path / "whole"
     parts = tmp_path / "parts"
     collect_depth(CollectConfig(frames=240, seed=40, out_dir=str(whole), shard_courses=1))
 
-    def killed_after_one_course(done, total, calls=[]):
-        calls.append(done)
-        if len(calls) == 1:
-            raise KeyboardInterrupt  # as if the run were killed here
+    def killed_after_one_course(done, total):
+        raise KeyboardInterrupt  # at the first progress report, as if the run were killed here
 
     with pytest.raises(KeyboardInterrupt):
         collect_depth(CollectConfig(frames=240, seed=40, out_dir=str(parts), shard_courses=1), killed_after_one_course)

@@ -1,4 +1,3 @@
-from monoavoid.sim.actions import velocity_action
 import pickle
 import subprocess
 import sys
@@ -10,19 +9,57 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from monoavoid import PAPER_ENV_ID, VELOCITY_ENV_ID
+from monoavoid.sim.actions import velocity_action
 from monoavoid.sim.env import StreetCourseEnv
 from monoavoid.sim.wrappers import PaperActions
 
 
 @pytest.mark.parametrize("env_id", [VELOCITY_ENV_ID, PAPER_ENV_ID])
 def test_check_env_passes_with_warnings_as_errors(env_id):
-    env = gym.make(env_id)
+    env = gym.make(env_id, render_mode="rgb_array")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")
-            check_env(env.unwrapped, skip_render_check=True)
+            check_env(env.unwrapped)  # the render check included
     finally:
         env.close()
+
+
+def test_render_frames_are_rgb_at_the_control_rate():
+    env = gym.make(VELOCITY_ENV_ID, render_mode="rgb_array", control_dt_s=0.05)
+    try:
+        assert env.metadata["render_fps"] == 20  # one frame per control step
+        env.reset(seed=0)
+        frame = env.render()
+        assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 10
+    finally:
+        env.close()
+    assert gym.make(VELOCITY_ENV_ID).metadata["render_fps"] == 10
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_make_vec_steps_two_envs_like_two_single_envs(mode):
+    actions = np.array([[0.75, 0.1, 0.0], [0.5, -0.2, 0.0]], np.float32)
+    # Async workers are spawned: a GL context does not survive fork() (policy/training.py does the same).
+    kwargs = {"vector_kwargs": {"context": "spawn"}} if mode == "async" else {}
+    vec = gym.make_vec(VELOCITY_ENV_ID, num_envs=2, vectorization_mode=mode, **kwargs)
+    try:
+        obs, _ = vec.reset(seed=[5, 6])
+        assert obs["image"].shape == (2, 144, 256, 3) and obs["depth"].shape == (2, 9, 16)
+        for _ in range(3):
+            obs, rewards, _terminated, _truncated, _ = vec.step(actions)
+    finally:
+        vec.close()
+    for i, seed in enumerate((5, 6)):
+        single = StreetCourseEnv()
+        try:
+            expected, _ = single.reset(seed=seed)
+            for _ in range(3):
+                expected, reward, *_ = single.step(actions[i])
+        finally:
+            single.close()
+        assert np.array_equal(obs["kinematics"][i], expected["kinematics"])
+        assert np.array_equal(obs["image"][i], expected["image"]) and rewards[i] == pytest.approx(reward)
 
 
 def _rollout(env, seed, actions):

@@ -1,7 +1,6 @@
-from monoavoid.sim.actions import velocity_action
-import numpy as np
 import pytest
 
+from monoavoid.sim.actions import velocity_action
 from monoavoid.sim.env import StreetCourseEnv
 from tests.conftest import CLEAR_CARS
 
@@ -30,7 +29,7 @@ def test_lateral_command_and_yaw_rate(env):
 
 
 def test_flying_into_a_car_collides_where_the_geometry_says(env):
-    obs, _ = env.reset(seed=2, options={"car_lateral_m": [0.0, 3.5, -3.5, 3.5, -3.5, 3.5], "car_yaw_deg": [0.0] * 6})
+    _obs, _ = env.reset(seed=2, options={"car_lateral_m": [0.0, 3.5, -3.5, 3.5, -3.5, 3.5], "car_yaw_deg": [0.0] * 6})
     car = env.layout.cars[0]
     expected_x = car.x_m - car.spec.length_m / 2 - env.config.drone.collision_radius_m
     for _ in range(200):
@@ -77,14 +76,14 @@ def test_timeout_counts_nominal_steps_only():
             _, _, terminated, truncated, info = env.step(velocity_action(1.0, 0.0, 0.0))
             assert not (terminated or truncated)
         env.set_contingency_active(False)
-        for i in range(5):
+        for _i in range(5):
             _, _, terminated, truncated, info = env.step(velocity_action(1.0, 0.0, 0.0))
         assert truncated and not terminated and info["outcome"] == "timeout"
         assert info["steps"] == 11 and info["nominal_steps"] == 5
         # The hard cap counts every step.
         env.reset(seed=0, options={"car_lateral_m": CLEAR_CARS})
         env.set_contingency_active(True)
-        for i in range(12):
+        for _i in range(12):
             _, _, terminated, truncated, info = env.step(velocity_action(1.0, 0.0, 0.0))
         assert truncated and info["outcome"] == "timeout" and info["steps"] == 12
     finally:

@@ -1,5 +1,4 @@
 import numpy as np
-
 import pytest
 
 from monoavoid.sim.pilots import DepthDodgePilot, StraightPilot, column_bearings_rad

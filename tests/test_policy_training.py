@@ -15,6 +15,7 @@ def test_schedule_parses_and_malformed_ones_are_clear():
     assert main(["train-policy", "--penalty-schedule", "x:y"]) == 2
 
 
+@pytest.mark.slow
 def test_curriculum_runs_both_stages_and_resumes(tmp_path):
     out = tmp_path / "policy"
     config = TrainPolicyConfig(penalty_schedule="20:120,30:60", out_dir=str(out), envs=1, learning_starts=40,
@@ -29,6 +30,7 @@ def test_curriculum_runs_both_stages_and_resumes(tmp_path):
     assert resumed["env_steps"] == 200  # carried on from the checkpoint with the new third stage
 
 
+@pytest.mark.slow
 def test_steps_budget_stops_mid_stage_and_resumes_there(tmp_path):
     out = tmp_path / "policy"
     config = TrainPolicyConfig(penalty_schedule="20:60,30:40", out_dir=str(out), envs=1, learning_starts=20,
@@ -55,6 +57,7 @@ def test_a_stage_keeps_the_most_completing_then_the_shortest_evaluation():
     assert selection_score(ev(0.0, None)) > NO_SCORE  # any evaluation beats none
 
 
+@pytest.mark.slow
 def test_training_can_start_from_given_weights(tmp_path):
     import torch
 

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 import torch
 
+from monoavoid.features import feature_vector
 from monoavoid.policy.agent import RainbowAgent, RainbowConfig
 from monoavoid.policy.distributional import n_step_returns, project_distribution
-from monoavoid.features import feature_vector
-from monoavoid.policy.network import NoisyLinear, RainbowNet
+from monoavoid.policy.network import RainbowNet
 from monoavoid.policy.replay import PrioritizedReplay, SumTree
 
 

@@ -51,20 +51,20 @@ _PUBLIC = {
 }
 
 __all__ = [
+    "PAPER_ENV_ID",
+    "SYSTEMS",
+    "VELOCITY_ENV_ID",
     "CameraConfig",
     "CourseConfig",
     "DroneConfig",
     "EnvConfig",
     "HybridPilot",
-    "PAPER_ENV_ID",
     "PaperAction",
     "Pilot",
     "RLPilot",
-    "SYSTEMS",
     "StraightPilot",
     "StreetCourseEnv",
     "SystemConfig",
-    "VELOCITY_ENV_ID",
     "__version__",
     "list_weights",
     "load_weights",
@@ -103,7 +103,8 @@ def __dir__() -> list[str]:
 
 def _register() -> None:
     if VELOCITY_ENV_ID not in gym.registry:
-        gym.register(VELOCITY_ENV_ID, entry_point="monoavoid.sim.env:StreetCourseEnv", kwargs={"action_mode": "velocity"})
+        gym.register(VELOCITY_ENV_ID, entry_point="monoavoid.sim.env:StreetCourseEnv",
+                     kwargs={"action_mode": "velocity"})
     if PAPER_ENV_ID not in gym.registry:
         gym.register(PAPER_ENV_ID, entry_point="monoavoid.sim.env:StreetCourseEnv", kwargs={"action_mode": "discrete"})
 

@@ -15,8 +15,10 @@ from monoavoid.system.systems import DEPTHS, EXPERTS, SYSTEMS, TRIGGERS
 def _demo(args: argparse.Namespace) -> int:
     from monoavoid.system.demo import DemoConfig, run_demo
 
-    result = run_demo(DemoConfig(system=_system_config(args), seed=args.seed, out_dir=args.out, video_format=args.format))
-    print(f"outcome: {result.outcome} after {result.steps} steps (course seed {args.seed}, {args.system}, {args.depth} depth)")
+    result = run_demo(DemoConfig(system=_system_config(args), seed=args.seed, out_dir=args.out,
+                                 video_format=args.format))
+    print(f"outcome: {result.outcome} after {result.steps} steps "
+          f"(course seed {args.seed}, {args.system}, {args.depth} depth)")
     print(f"video:   {result.video}")
     print(f"plot:    {result.plot}")
     print(f"summary: {result.summary}")
@@ -68,7 +70,8 @@ def _eval_depth(args: argparse.Namespace) -> int:
 
     result = evaluate_depth(EvalDepthConfig(frames=args.frames, seed=args.seed, weights=args.weights,
                                             precision=args.precision), args.json)
-    keys = ("mae", "mse", "rmsle", "huber", "mae_m", "abs_rel", "delta_1.25", "mae_m_near", "abs_rel_near", "delta_1.25_near")
+    keys = ("mae", "mse", "rmsle", "huber", "mae_m", "abs_rel", "delta_1.25", "mae_m_near", "abs_rel_near",
+            "delta_1.25_near")
     print("| " + " | ".join(keys) + " |\n|" + "---|" * len(keys))
     print("| " + " | ".join(f"{result[k]:.4g}" + (f" +- {result[k + '_se']:.2g}" if k + "_se" in result else "")
                             for k in keys if k in result) + " |")
@@ -114,7 +117,8 @@ def _plot_episodes(args: argparse.Namespace) -> int:
     from monoavoid.system.plots import plot_controlled_episodes
 
     episodes = record_episodes(_system_config(args), args.seeds)
-    title = f"{args.system}" + (f" ({args.expert} expert)" if args.system == "expert-only" else "") + f", {args.depth} depth"
+    title = (f"{args.system}" + (f" ({args.expert} expert)" if args.system == "expert-only" else "")
+             + f", {args.depth} depth")
     print(plot_controlled_episodes(episodes, CourseConfig(), args.out, title))
     return 0
 
@@ -127,12 +131,14 @@ def _train_policy(args: argparse.Namespace) -> int:
         raise ValueError(f"--lr must be > 0 (e.g. 1e-4), got {args.lr}")
     rainbow = RainbowConfig() if args.lr is None else RainbowConfig(learning_rate=args.lr)
 
-    config = TrainPolicyConfig(depth=args.depth, penalty_schedule=args.penalty_schedule, out_dir=args.out, envs=args.envs,
-                               seed=args.seed, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+    config = TrainPolicyConfig(depth=args.depth, penalty_schedule=args.penalty_schedule, out_dir=args.out,
+                               envs=args.envs, seed=args.seed, eval_every=args.eval_every,
+                               eval_episodes=args.eval_episodes,
                                max_steps=args.steps, init_weights=args.init_weights,
                                rainbow=rainbow)
     summary = train_policy(config, progress=print)
-    print(json.dumps({k: summary[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps")}, indent=2))
+    print(json.dumps({k: summary[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps")},
+                     indent=2))
     return 0
 
 
@@ -181,10 +187,10 @@ def _train_collision(args: argparse.Namespace) -> int:
 
 
 def _eval_collision(args: argparse.Namespace) -> int:
-    from monoavoid.safety.data import load_collision_data
-    from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
-    from monoavoid.safety.evaluation import collision_figure, evaluate_collision, load_net
     from monoavoid.registry import DEFAULT_PREDICTOR
+    from monoavoid.safety.data import load_collision_data
+    from monoavoid.safety.evaluation import collision_figure, evaluate_collision, load_net
+    from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
     from monoavoid.weights_io import atomic_write_text
 
     data_dirs = args.data or [f"out/collision_eval_{args.pilot}_{args.seed}"]
@@ -198,14 +204,16 @@ def _eval_collision(args: argparse.Namespace) -> int:
     if args.json:
         atomic_write_text(Path(args.json), json.dumps(figures, indent=2))
     if args.figure:
-        print(collision_figure(figures, args.figure, f"collision predictor ({args.pilot} pilot), fresh seeds {args.seed}+"))
+        print(collision_figure(figures, args.figure,
+                               f"collision predictor ({args.pilot} pilot), fresh seeds {args.seed}+"))
     keys = ("accuracy", "precision", "recall", "f1", "cross_entropy", "tpr", "tnr", "fpr", "fnr")
     print("paper protocol: " + ", ".join(f"{k} {figures[k]:.3f}" for k in keys))
     interval = figures["interval"]
     print(f"95 % over the {interval['episodes']} episodes (episode bootstrap): " + ", ".join(
         f"{k} {interval[k + '_95'][0]:.3f}-{interval[k + '_95'][1]:.3f}" for k in ("precision", "recall", "f1")))
     natural = figures["natural"]
-    print("natural balance: " + ", ".join(f"{k} {natural[k]:.3f}" for k in ("precision", "recall", "f1", "auroc", "average_precision"))
+    print("natural balance: " + ", ".join(f"{k} {natural[k]:.3f}" for k in ("precision", "recall", "f1", "auroc",
+                                                                            "average_precision"))
           + f"; false alarms per episode {figures['alarms']['false_alarms_per_episode']:.3f}")
     return 0
 
@@ -238,12 +246,14 @@ def _reproduce(args: argparse.Namespace) -> int:
     for item in args.weights or []:
         name, sep, path = item.partition("=")
         if not sep:
-            raise ValueError(f"--weights entries are NAME=PATH (e.g. policy=runs/policy/best_stage2.safetensors), got {item!r}")
+            raise ValueError("--weights entries are NAME=PATH (e.g. policy=runs/policy/best_stage2.safetensors), "
+                             f"got {item!r}")
         weights[name] = path
-    config = ReproduceConfig(episodes=args.episodes, other_episodes=args.other_episodes, sweep_episodes=args.sweep_episodes,
-                             sweep_thresholds=tuple(args.sweep_thresholds),
+    config = ReproduceConfig(episodes=args.episodes, other_episodes=args.other_episodes,
+                             sweep_episodes=args.sweep_episodes, sweep_thresholds=tuple(args.sweep_thresholds),
                              seed=args.seed, workers=args.workers, out_dir=args.out, retrain=args.retrain,
-                             parts=tuple(args.parts or PARTS), collision_episodes=args.collision_episodes, weights=weights)
+                             parts=tuple(args.parts or PARTS), collision_episodes=args.collision_episodes,
+                             weights=weights)
     print(f"report: {reproduce(config)}")
     return 0
 
@@ -252,14 +262,16 @@ def _reproduce(args: argparse.Namespace) -> int:
 def _add_depth_flags(parser: argparse.ArgumentParser) -> None:
     """--depth and --depth-weights, defined once: every command that flies reads the same depth by default."""
     parser.add_argument("--depth", choices=list(DEPTHS), default="estimated",
-                        help="depth map every part reads: the depth CNN's estimate (the paper's system; default) or the true one")
+                        help="depth map every part reads: the depth CNN's estimate (the paper's system; default) "
+                             "or the true one")
     parser.add_argument("--depth-weights", help="depth CNN weights, a registered name or a path (default: depth)")
 
 
 def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = None) -> None:
     """The flags of a system (SystemConfig), defined once for demo, evaluate and plot-episodes."""
     parser.add_argument("--system", required=default is None, default=default, choices=list(SYSTEMS),
-                        help="hybrid-expert (the paper's system), hybrid-astar, rl, expert-only, straight, astar-only, dodge")
+                        help="hybrid-expert (the paper's system), hybrid-astar, rl, expert-only, straight, "
+                             "astar-only, dodge")
     _add_depth_flags(parser)
     parser.add_argument("--expert", choices=list(EXPERTS), default="improved",
                         help="contingency expert: Algorithm 1 as written (paper) or corridor-clearing (improved)")
@@ -268,7 +280,8 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
     parser.add_argument("--trigger-range", type=float, default=8.0,
                         help="--trigger corridor: obstacle in the drone's corridor nearer than this (m)")
     parser.add_argument("--threshold", type=float, default=0.5, help="P(collision) that starts the contingency")
-    parser.add_argument("--policy-weights", help="Rainbow weights for rl and the hybrids (name or path; default: shipped)")
+    parser.add_argument("--policy-weights",
+                        help="Rainbow weights for rl and the hybrids (name or path; default: shipped)")
     parser.add_argument("--collision-weights", help="collision predictor weights (name or path; default: shipped for "
                                                     "the nominal pilot)")
 
@@ -318,8 +331,10 @@ def _add_benchmark(sub) -> None:
     bench.add_argument("--plans", type=int, default=200, help="A* planning calls to time")
     bench.add_argument("--predictor-steps", type=int, default=500, help="collision-predictor steps to time per repeat")
     bench.add_argument("--all-cores", action="store_true", help="do not pin to one core")
-    bench.add_argument("--training", action="store_true", help="also Rainbow training throughput, true and estimated depth (~3 min)")
-    bench.add_argument("--evaluation", action="store_true", help="also hybrid-expert evaluation time per 1000 episodes (~2 min)")
+    bench.add_argument("--training", action="store_true",
+                       help="also Rainbow training throughput, true and estimated depth (~3 min)")
+    bench.add_argument("--evaluation", action="store_true",
+                       help="also hybrid-expert evaluation time per 1000 episodes (~2 min)")
     bench.set_defaults(func=_benchmark)
 
 
@@ -369,18 +384,23 @@ def _add_policy_commands(sub) -> None:
     policy = sub.add_parser("train-policy", help="Rainbow DQN with the lambda curriculum (resumes from --out)")
     policy.add_argument("--depth", choices=list(DEPTHS), default="estimated",
                         help="depth the policy learns from: the depth CNN's estimate (default) or the true map")
-    policy.add_argument("--penalty-schedule", default="20:200000", help="LAMBDA:STEPS,... e.g. 20:300000,30:100000,40:100000")
+    policy.add_argument("--penalty-schedule", default="20:200000",
+                        help="LAMBDA:STEPS,... e.g. 20:300000,30:100000,40:100000")
     policy.add_argument("--out", default="runs/policy")
     policy.add_argument("--envs", type=int, default=2, help="env worker processes")
     policy.add_argument("--seed", type=int, default=0)
-    policy.add_argument("--steps", type=int, help="stop after this many env steps in all (rerun to resume); default: the schedule")
+    policy.add_argument("--steps", type=int,
+                        help="stop after this many env steps in all (rerun to resume); default: the schedule")
     policy.add_argument("--eval-every", type=int, default=10_000)
     policy.add_argument("--eval-episodes", type=int, default=20)
-    policy.add_argument("--init-weights", help="start from these policy weights (fine-tune, e.g. a shipped policy) instead of from scratch")
-    policy.add_argument("--lr", type=float, help="Adam learning rate (default: RainbowConfig's 5e-4; lower for a fine-tune)")
+    policy.add_argument("--init-weights", help="start from these policy weights (fine-tune, e.g. a shipped policy) "
+                                               "instead of from scratch")
+    policy.add_argument("--lr", type=float,
+                        help="Adam learning rate (default: RainbowConfig's 5e-4; lower for a fine-tune)")
     policy.set_defaults(func=_train_policy)
 
-    export_p = sub.add_parser("export-policy", help="copy a stage's best Rainbow policy (+ sidecar) to the shipped place")
+    export_p = sub.add_parser("export-policy",
+                              help="copy a stage's best Rainbow policy (+ sidecar) to the shipped place")
     export_p.add_argument("--run", default="runs/policy")
     export_p.add_argument("--stage", type=int, default=2, help="curriculum stage (0: first lambda)")
     export_p.add_argument("--dest", default="src/monoavoid/weights/policy.safetensors")
@@ -388,13 +408,15 @@ def _add_policy_commands(sub) -> None:
     export_p.set_defaults(func=_export_policy)
 
     curve = sub.add_parser("learning-curve", help="plot greedy completion vs env steps from policy sidecars")
-    curve.add_argument("weights", nargs="+", help="LABEL=path/to/policy.safetensors (its sidecar holds the evaluations)")
+    curve.add_argument("weights", nargs="+",
+                       help="LABEL=path/to/policy.safetensors (its sidecar holds the evaluations)")
     curve.add_argument("--out", default="out/learning_curve.png")
     curve.set_defaults(func=_learning_curve)
 
 
 def _add_collision_commands(sub) -> None:
-    collect = sub.add_parser("collect-collision", help="fly a pilot without predictor; store features, actions, collisions")
+    collect = sub.add_parser("collect-collision",
+                             help="fly a pilot without predictor; store features, actions, collisions")
     collect.add_argument("--pilot", choices=["rl", "straight"], default="rl")
     collect.add_argument("--episodes", type=int, default=1000)
     collect.add_argument("--seed", type=int, default=0, help="episode i flies course seed S + i")
@@ -405,8 +427,10 @@ def _add_collision_commands(sub) -> None:
     collect.set_defaults(func=_collect_collision)
 
     train_c = sub.add_parser("train-collision", help="train the collision predictor (25 %% positive batches; resumes)")
-    train_c.add_argument("--data", nargs="+", default=["data/collision_rl"], help="one or more collect-collision folders")
-    train_c.add_argument("--train-only", nargs="+", help="extra folders used for training only (validation comes from --data)")
+    train_c.add_argument("--data", nargs="+", default=["data/collision_rl"],
+                         help="one or more collect-collision folders")
+    train_c.add_argument("--train-only", nargs="+",
+                         help="extra folders used for training only (validation comes from --data)")
     train_c.add_argument("--out", default="runs/collision_rl")
     train_c.add_argument("--batches", type=int, default=20_000)
     train_c.add_argument("--lr", type=float, default=1e-3)
@@ -415,7 +439,8 @@ def _add_collision_commands(sub) -> None:
     train_c.add_argument("--select-by", choices=["protocol_f1", "average_precision"], default="protocol_f1",
                          help="validation figure that keeps the best checkpoint")
     train_c.add_argument("--history", default="none",
-                         help="earlier frames to read too, in steps back (e.g. 10,20); 'none': the paper's single-frame net")
+                         help="earlier frames to read too, in steps back (e.g. 10,20); "
+                              "'none': the paper's single-frame net")
     train_c.add_argument("--batch-size", type=int, default=64, help="frames per batch (25 %% of them positive)")
     train_c.add_argument("--members", type=int, default=1,
                          help="train an ensemble of this many networks (seeds SEED, SEED+1, ...; one validation split) "
@@ -423,16 +448,20 @@ def _add_collision_commands(sub) -> None:
     train_c.add_argument("--ema", type=float, default=0.0,
                          help="validate and keep a moving average of the weights with this decay per batch "
                               "(e.g. 0.999); 0: the trained weights themselves")
-    train_c.add_argument("--export", help="also copy the best weights (+ sidecar) here, e.g. src/monoavoid/weights/collision_rl.safetensors")
+    train_c.add_argument("--export", help="also copy the best weights (+ sidecar) here, "
+                                          "e.g. src/monoavoid/weights/collision_rl.safetensors")
     train_c.set_defaults(func=_train_collision)
 
-    eval_c = sub.add_parser("eval-collision", help="predictor figures on fresh-seed episodes (paper protocol + natural balance)")
+    eval_c = sub.add_parser("eval-collision",
+                            help="predictor figures on fresh-seed episodes (paper protocol + natural balance)")
     eval_c.add_argument("--pilot", choices=["rl", "straight"], default="rl")
-    eval_c.add_argument("--seed", type=int, default=3_000_000, help="fresh course seeds S..S+episodes-1, and the batch sampling seed")
+    eval_c.add_argument("--seed", type=int, default=3_000_000,
+                        help="fresh course seeds S..S+episodes-1, and the batch sampling seed")
     eval_c.add_argument("--episodes", type=int, default=200)
     eval_c.add_argument("--data", nargs="+", help="collect-collision folders of fresh episodes (one empty folder: "
                         "--episodes are collected into it first)")
-    eval_c.add_argument("--weights", help="predictor weights, a registered name or a path (default: shipped for --pilot)")
+    eval_c.add_argument("--weights",
+                        help="predictor weights, a registered name or a path (default: shipped for --pilot)")
     eval_c.add_argument("--batches", type=int, default=25_000)
     eval_c.add_argument("--threshold", type=float, default=0.5)
     eval_c.add_argument("--workers", type=int, default=2)
@@ -442,13 +471,16 @@ def _add_collision_commands(sub) -> None:
 
 
 def _add_reproduce(sub) -> None:
-    rep = sub.add_parser("reproduce", help="all the paper's tables from the shipped weights (or --retrain) -> REPORT.md")
+    rep = sub.add_parser("reproduce",
+                         help="all the paper's tables from the shipped weights (or --retrain) -> REPORT.md")
     rep.add_argument("--episodes", type=int, default=1000, help="episodes of hybrid-expert and the final RL policy")
     rep.add_argument("--other-episodes", type=int, default=1000,
-                     help="episodes of the other rows (hybrid-astar, expert-only, lambda 20/30 estimated, lambda 20 true)")
+                     help="episodes of the other rows (hybrid-astar, expert-only, lambda 20/30 estimated, "
+                          "lambda 20 true)")
     rep.add_argument("--sweep-episodes", type=int, default=100, help="episodes per threshold of the sweep")
     rep.add_argument("--sweep-thresholds", type=float, nargs="+", default=[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9])
-    rep.add_argument("--collision-episodes", type=int, default=1000, help="fresh episodes per collision-predictor evaluation")
+    rep.add_argument("--collision-episodes", type=int, default=1000,
+                     help="fresh episodes per collision-predictor evaluation")
     rep.add_argument("--seed", type=int, default=10_000)
     rep.add_argument("--workers", type=int, default=2)
     rep.add_argument("--out", default="out/reproduce")
@@ -471,7 +503,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args))
     except (ValueError, FileNotFoundError, RuntimeError) as error:  # WeightsError is a RuntimeError

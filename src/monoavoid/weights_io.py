@@ -70,7 +70,8 @@ def load_tensors(path: str | Path, how_to_make: str) -> tuple[dict[str, torch.Te
         try:
             sidecar = json.loads(sidecar_path.read_text())
         except json.JSONDecodeError as error:
-            raise WeightsError(f"sidecar {sidecar_path} is not valid JSON ({error}); remake it with `{how_to_make}`") from error
+            raise WeightsError(f"sidecar {sidecar_path} is not valid JSON ({error}); "
+                               f"remake it with `{how_to_make}`") from error
     return tensors, sidecar
 
 
@@ -97,7 +98,8 @@ def restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch
 def git_revision() -> str:
     try:
         root = Path(__file__).resolve().parents[2]
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5)
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             timeout=5)
         dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
                                capture_output=True, text=True, timeout=5)
         return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "") if out.returncode == 0 else "unknown"

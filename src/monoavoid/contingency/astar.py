@@ -49,14 +49,14 @@ class Square:
         a = self.corners
         b = np.roll(a, -1, axis=0)
         inside = np.ones(len(points), bool)
-        for p0, p1 in zip(a, b):
+        for p0, p1 in zip(a, b, strict=True):
             edge = p1 - p0
             cross = edge[0] * (points[:, 1] - p0[1]) - edge[1] * (points[:, 0] - p0[0])
             inside &= cross >= 0
         if inflate_m <= 0:
             return inside
         dist = np.full(len(points), np.inf)
-        for p0, p1 in zip(a, b):
+        for p0, p1 in zip(a, b, strict=True):
             edge = p1 - p0
             t = np.clip(((points - p0) @ edge) / (edge @ edge), 0, 1)
             dist = np.minimum(dist, np.linalg.norm(points - (p0 + t[:, None] * edge), axis=1))
@@ -120,7 +120,8 @@ def plan_path(squares: list[Square], origin_y_m: float, heading_rad: float, trac
     # The drone's centre keeps `inflate_m` from the track edges too (with the default, its radius plus CLEARANCE_M:
     # that is how the shipped figures were measured).
     free = np.abs(nodes[:, 1]) <= track_half_width_m - inflate_m
-    # Sight lines at +-45 deg from the heading: the lateral offset across the heading may not exceed the offset along it.
+    # Sight lines at +-45 deg from the heading: the lateral offset across the heading may not exceed the offset
+    # along it.
     c, s = math.cos(heading_rad), math.sin(heading_rad)
     rel = nodes - np.array([0.0, origin_y_m])
     along = c * rel[:, 0] + s * rel[:, 1]
@@ -149,7 +150,7 @@ def plan_path(squares: list[Square], origin_y_m: float, heading_rad: float, trac
         for square in squares:
             clear &= ~square.contains(midpoints, inflate_m)
         weight = math.hypot(dx, dj)
-        edges += [(int(u), int(v), weight) for u, v in zip(src[clear], dst[clear])]
+        edges += [(int(u), int(v), weight) for u, v in zip(src[clear], dst[clear], strict=True)]
     graph = nx.Graph()
     graph.add_weighted_edges_from(edges)
     goal = "goal"
@@ -184,11 +185,11 @@ ATTEMPTS = [(0, False), (-30, False), (30, False), (0, True), (-30, False), (30,
 
 
 CLEARANCE_M = 0.5
-"""Grid cells within the drone's radius plus this of a square (or of a track edge) are blocked. Procedure C's squares are only as deep
-as the visible block is wide and often cover only the corner of a car that a few depth columns see, so a path
-that just clears a square can still clip the car. On 40 validation courses (seeds 7,000,000+, hybrid-astar,
-estimated depth) a clearance of 0, 0.25 and 0.5 m gave 8, 3 and 0 collisions and 28, 26 and 29 completions
-(README, "Hybrid system")."""
+"""Grid cells within the drone's radius plus this of a square (or of a track edge) are blocked. Procedure C's
+squares are only as deep as the visible block is wide and often cover only the corner of a car that a few depth
+columns see, so a path that just clears a square can still clip the car. On 40 validation courses (seeds
+7,000,000+, hybrid-astar, estimated depth) a clearance of 0, 0.25 and 0.5 m gave 8, 3 and 0 collisions and 28, 26
+and 29 completions (docs/hybrid.md)."""
 
 
 class AStarPlanner:

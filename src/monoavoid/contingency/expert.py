@@ -127,20 +127,20 @@ def nearest_free_side(depth: np.ndarray, y_m: float, geometry: CameraGeometry, h
         beside = np.flatnonzero(near & (d < beside_m))
         centre = np.mean([y_m + d[i] * 0.5 * (geometry.tan_edges[i] + geometry.tan_edges[i + 1]) for i in beside])
         toward_wall = 1 if centre > y_m else -1
-    moves = {}
+    moves: dict[int, float] = {}
     for side, step in ((1, 1), (-1, -1)):
         if side == toward_wall:
             continue
-        i = here
-        while 0 <= i < len(grid) and blocked[i]:
-            if wall[i] and not wall[here]:
+        j = here
+        while 0 <= j < len(grid) and blocked[j]:
+            if wall[j] and not wall[here]:
                 break
-            i += step
-        if 0 <= i < len(grid) and not blocked[i]:
-            moves[side] = abs(grid[i] - y_m)
+            j += step
+        if 0 <= j < len(grid) and not blocked[j]:
+            moves[side] = abs(grid[j] - y_m)
     if not moves:
         return 0
-    return min(moves, key=moves.get)
+    return min(moves, key=lambda s: moves[s])
 
 
 def _obstacle_beside(depth: np.ndarray, y_m: float, geometry: CameraGeometry, half_width_m: float,
@@ -250,7 +250,8 @@ class ImprovedExpert(PaperExpert):
         yaw = float(obs["kinematics"][9])
         y = float(obs["kinematics"][0])
         if self.phase is Phase.CLEARING:
-            target = float(np.clip(self.clear_at_y + self.side * self.clear_margin_m, -self.target_abs_y, self.target_abs_y))
+            target = float(np.clip(self.clear_at_y + self.side * self.clear_margin_m, -self.target_abs_y,
+                                   self.target_abs_y))
             if abs(target - y) < 0.1:
                 self.phase = Phase.PASSING
             else:

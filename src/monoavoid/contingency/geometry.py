@@ -31,7 +31,7 @@ class CameraGeometry:
     half_fov_rad: float
 
     @classmethod
-    def from_config(cls, config: EnvConfig) -> "CameraGeometry":
+    def from_config(cls, config: EnvConfig) -> CameraGeometry:
         cam = config.camera
         cols = cam.depth_shape[1]
         edges_px = np.arange(cols + 1) * cam.depth_block_px - cam.width_px / 2

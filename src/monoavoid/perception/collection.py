@@ -53,7 +53,8 @@ class CollectConfig:
         if self.frames < 1:
             raise ValueError(f"frames must be >= 1, got {self.frames}")
         if not 1 <= self.clip_len <= self.clip_every:
-            raise ValueError(f"need 1 <= clip_len <= clip_every, got clip_len={self.clip_len}, clip_every={self.clip_every}")
+            raise ValueError(f"need 1 <= clip_len <= clip_every, got clip_len={self.clip_len}, "
+                             f"clip_every={self.clip_every}")
         if self.val_every < 2:
             raise ValueError(f"val_every must be >= 2, got {self.val_every}")
 
@@ -88,7 +89,8 @@ class WeavingPilot:
             self.yaw_rate = float(self.rng.uniform(-self.yaw_jitter, self.yaw_jitter))
         yaw = float(obs["kinematics"][9])
         yaw_rate = self.yaw_rate - 0.8 * yaw  # wander, but keep facing down the street
-        weave = self.weave_amplitude * 2 * math.pi / self.weave_period_s * math.cos(2 * math.pi * self.t / self.weave_period_s)
+        weave = (self.weave_amplitude * 2 * math.pi / self.weave_period_s
+                 * math.cos(2 * math.pi * self.t / self.weave_period_s))
         forward = min(forward * self.speed / 3.0, 3.9)
         lateral = float(np.clip(lateral + weave, -2.9, 2.9))
         return velocity_action(forward, lateral, float(np.clip(yaw_rate, -0.9, 0.9)))
@@ -113,7 +115,9 @@ def fly_course(env: StreetCourseEnv, course_seed: int, config: CollectConfig) ->
     rollout(env, pilot, course_seed, on_step=keep)
     if not images:
         shape = env.observation_space["image"].shape
-        return {"images": np.zeros((0, *shape), np.uint8), "depth": np.zeros((0, *env.config.camera.depth_shape), np.float32),
+        assert shape is not None  # a Box's
+        return {"images": np.zeros((0, *shape), np.uint8),
+                "depth": np.zeros((0, *env.config.camera.depth_shape), np.float32),
                 "steps": np.zeros(0, np.int32)}
     return {"images": np.stack(images), "depth": np.stack(depths), "steps": np.asarray(steps, np.int32)}
 
@@ -138,7 +142,8 @@ def _write_shard(out: Path, index: int, arrays: dict[str, np.ndarray]) -> str:
     name = f"shard_{index:05d}.npz"
     tmp = out / (name + ".tmp")
     with open(tmp, "wb") as handle:
-        np.savez(handle, **arrays)
+        # numpy's stub: mypy cannot tell that **arrays never fills savez's allow_pickle: bool
+        np.savez(handle, **arrays)  # type: ignore[arg-type]
     os.replace(tmp, out / name)
     return name
 
@@ -210,7 +215,8 @@ def load_depth_dataset(data_dir: str | Path) -> DepthDataset:
     for shard in manifest["shards"]:
         file = data_dir / shard["file"]
         if not file.exists():
-            raise FileNotFoundError(f"{file} listed in {path} is missing; rerun `monoavoid collect-depth --out {data_dir}`")
+            raise FileNotFoundError(f"{file} listed in {path} is missing; "
+                                    f"rerun `monoavoid collect-depth --out {data_dir}`")
         with np.load(file) as arrays:
             for key in parts:
                 parts[key].append(arrays[key])

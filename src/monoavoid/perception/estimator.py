@@ -16,8 +16,10 @@ from monoavoid.perception.network import DepthNet, denormalise_depth, normalise_
 from monoavoid.registry import DEFAULT_DEPTH, load_weights
 from monoavoid.weights_io import WeightsError
 
-TRAIN_COMMAND = ("monoavoid collect-depth --out data/depth && monoavoid train-depth --data data/depth --out runs/depth`, "
-                 "then pass --weights runs/depth/best.safetensors or copy it to `src/monoavoid/weights/depth.safetensors")
+TRAIN_COMMAND = ("monoavoid collect-depth --out data/depth && "
+                 "monoavoid train-depth --data data/depth --out runs/depth`, "
+                 "then pass --weights runs/depth/best.safetensors or copy it to "
+                 "`src/monoavoid/weights/depth.safetensors")
 
 
 def bf16_supported() -> bool:
@@ -41,10 +43,11 @@ class DepthEstimator:
         try:
             self.net.load_state_dict(tensors)
         except RuntimeError as error:
-            raise WeightsError(f"weights file {path} does not hold a DepthNet with frames_in={self.frames_in} ({error}); "
-                               f"remake it with `{TRAIN_COMMAND}`") from error
+            raise WeightsError(f"weights file {path} does not hold a DepthNet with frames_in={self.frames_in} "
+                               f"({error}); remake it with `{TRAIN_COMMAND}`") from error
         self.net.eval()
-        self.net = self.net.to(memory_format=torch.channels_last)
+        # torch's stub of Module.to lacks the memory_format keyword that Module.to accepts
+        self.net = self.net.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
         if precision not in ("auto", "bf16", "fp32"):
             raise ValueError(f"precision must be 'auto', 'bf16' or 'fp32', got {precision!r}")
         self.use_bf16 = precision == "bf16" or (precision == "auto" and bf16_supported())
@@ -59,7 +62,8 @@ class DepthEstimator:
             torch.set_num_threads(self.threads)
         batch = torch.from_numpy(np.ascontiguousarray(images))
         if batch.ndim != 4 or batch.shape[-1] != 3 * self.frames_in or batch.dtype != torch.uint8:
-            raise ValueError(f"images must be (B, H, W, {3 * self.frames_in}) uint8, got {tuple(batch.shape)} {batch.dtype}")
+            raise ValueError(f"images must be (B, H, W, {3 * self.frames_in}) uint8, "
+                             f"got {tuple(batch.shape)} {batch.dtype}")
         x = normalise_images(batch).contiguous(memory_format=torch.channels_last)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.use_bf16):
             out = self.net(x)

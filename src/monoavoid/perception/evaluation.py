@@ -109,6 +109,7 @@ def depth_figure(path: str | Path, seed: int = 2_000_000, frames: int = 4, weigh
             ax.set_yticks([])
             if r == 0:
                 ax.set_title(titles[c], fontsize=9)
-    fig.suptitle(f"Depth CNN on fresh courses (seeds {seed}..{seed + frames - 1}); darker = closer, 0-{vmax:.0f} m", fontsize=10)
+    fig.suptitle(f"Depth CNN on fresh courses (seeds {seed}..{seed + frames - 1}); darker = closer, 0-{vmax:.0f} m",
+                 fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path, dpi=100)

@@ -35,7 +35,7 @@ def depth_metrics(true_m: np.ndarray, estimate_m: np.ndarray, max_depth_m: float
         "rmsle": np.sqrt(((np.log(2 - y) - np.log(2 - y_hat)) ** 2).mean(axis=(1, 2))),
         "huber": np.where(abs_error <= 1.0, 0.5 * error**2, abs_error - 0.5).mean(axis=(1, 2)),
     }
-    out: dict[str, float] = {"frames": int(len(true_m))}
+    out: dict[str, float] = {"frames": len(true_m)}
     for name, values in per_image.items():
         out[name], out[f"{name}_se"] = _mean_se(values)
     for suffix, mask in (("", np.ones_like(true_m, bool)), ("_near", true_m < NEAR_M)):

@@ -39,7 +39,8 @@ class DepthNet(nn.Module):
             raise ValueError(f"frames_in must be >= 1, got {frames_in}")
         self.frames_in = frames_in
         layers: list[nn.Module] = []
-        spec = [(3 * frames_in, 32, 5, 2), (32, 64, 5, 2), (64, 128, 3, 2), (128, 256, 3, 2), (256, 128, 3, 1), (128, 32, 3, 1)]
+        spec = [(3 * frames_in, 32, 5, 2), (32, 64, 5, 2), (64, 128, 3, 2), (128, 256, 3, 2), (256, 128, 3, 1),
+                (128, 32, 3, 1)]
         for c_in, c_out, kernel, stride in spec:
             layers += [nn.Conv2d(c_in, c_out, kernel, stride, padding=kernel // 2), nn.LeakyReLU(LEAKY_SLOPE)]
         layers.append(nn.Conv2d(32, 1, 3, 1, padding=1))

@@ -9,6 +9,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -76,7 +77,8 @@ def history_indices(data: DepthDataset, frames_in: int) -> np.ndarray:
 def _batch(images: torch.Tensor, depth: torch.Tensor, history: np.ndarray, idx: np.ndarray, flip: np.ndarray | None):
     frames = images[torch.from_numpy(history[idx].reshape(-1))]  # [B*b, H, W, 3]
     b = history.shape[1]
-    frames = frames.reshape(len(idx), b, *frames.shape[1:]).permute(0, 2, 3, 1, 4).reshape(len(idx), *frames.shape[1:3], 3 * b)
+    frames = (frames.reshape(len(idx), b, *frames.shape[1:]).permute(0, 2, 3, 1, 4)
+              .reshape(len(idx), *frames.shape[1:3], 3 * b))
     x = normalise_images(frames)
     y = normalise_depth(depth[torch.from_numpy(idx)])[:, None]
     if flip is not None and flip.any():
@@ -120,10 +122,13 @@ def train_depth(config: TrainDepthConfig, progress: Callable[[str], None] | None
     history = history_indices(data, config.frames_in)
     use_bf16 = config.bf16 and bf16_supported()
 
-    net = DepthNet(config.frames_in).to(memory_format=torch.channels_last)
+    # torch's stub of Module.to lacks the memory_format keyword that Module.to accepts
+    net = DepthNet(config.frames_in).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     optimizer = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=config.epochs, eta_min=0.05 * config.learning_rate)
-    state = {"epoch": 0, "best_val_huber": float("inf"), "best_epoch": -1, "bad_epochs": 0, "wall_s": 0.0, "history": []}
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=config.epochs,
+                                                           eta_min=0.05 * config.learning_rate)
+    state: dict[str, Any] = {"epoch": 0, "best_val_huber": float("inf"), "best_epoch": -1, "bad_epochs": 0,
+                             "wall_s": 0.0, "history": []}
     checkpoint = out / "checkpoint.safetensors"
     if checkpoint.exists():
         tensors, meta = load_tensors(checkpoint, f"monoavoid train-depth --out {out}")
@@ -166,7 +171,8 @@ def train_depth(config: TrainDepthConfig, progress: Callable[[str], None] | None
         writer.add_scalar("eval/val_mae", metrics["mae"], epoch)
         writer.add_scalar("eval/val_mae_m_near", metrics.get("mae_m_near", float("nan")), epoch)
         writer.add_scalar("charts/learning_rate", optimizer.param_groups[0]["lr"], epoch)
-        state["history"].append({"epoch": epoch, "train_huber": train_loss, "val_huber": metrics["huber"], "val_mae": metrics["mae"]})
+        state["history"].append({"epoch": epoch, "train_huber": train_loss, "val_huber": metrics["huber"],
+                                 "val_mae": metrics["mae"]})
         improved = metrics["huber"] < state["best_val_huber"]
         if improved:
             state.update(best_val_huber=metrics["huber"], best_epoch=epoch, bad_epochs=0, best_metrics=metrics)
@@ -177,7 +183,8 @@ def train_depth(config: TrainDepthConfig, progress: Callable[[str], None] | None
         state["epoch"] = epoch + 1
         opt_tensors, opt_meta = optimizer_tensors(optimizer)
         save_tensors(checkpoint, {**{f"net.{k}": v for k, v in net.state_dict().items()}, **opt_tensors},
-                     {"config": asdict(config), "optimizer": opt_meta, "scheduler": scheduler.state_dict(), "state": state})
+                     {"config": asdict(config), "optimizer": opt_meta, "scheduler": scheduler.state_dict(),
+                      "state": state})
         message = (f"epoch {epoch}: train huber {train_loss:.4f}, val huber {metrics['huber']:.4f}, "
                    f"val mae {metrics['mae']:.4f}{' (best)' if improved else ''}, {state['wall_s']:.0f} s")
         log.info(message)
@@ -186,10 +193,10 @@ def train_depth(config: TrainDepthConfig, progress: Callable[[str], None] | None
     writer.close()
     summary = {
         "config": asdict(config),
-        "train_frames": int(len(train_idx)),
-        "val_frames": int(len(val_idx)),
-        "train_courses": int(len(np.unique(data.course_seed[train_idx]))),
-        "val_courses": int(len(np.unique(data.course_seed[val_idx]))),
+        "train_frames": len(train_idx),
+        "val_frames": len(val_idx),
+        "train_courses": len(np.unique(data.course_seed[train_idx])),
+        "val_courses": len(np.unique(data.course_seed[val_idx])),
         "epochs_run": state["epoch"],
         "best_epoch": state["best_epoch"],
         "best_val_metrics": state.get("best_metrics"),
@@ -233,7 +240,8 @@ def export_depth_weights(run_dir: str | Path, dest: str | Path, eval_json: str |
         "val_frames": summary.get("val_frames"),
         "history": checkpoint_meta["state"]["history"],
         "git_revision": git_revision(),
-        "machine": {"cpu": platform.processor() or platform.machine(), "torch": torch.__version__, "threads": best_meta["config"]["threads"]},
+        "machine": {"cpu": platform.processor() or platform.machine(), "torch": torch.__version__,
+                    "threads": best_meta["config"]["threads"]},
     }
     if eval_json is not None:
         sidecar["fresh_seed_metrics"] = json.loads(Path(eval_json).read_text())["metrics"]

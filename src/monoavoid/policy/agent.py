@@ -1,16 +1,18 @@
 """A lean Rainbow agent: double Q, dueling, prioritised replay, n-step returns, C51 and noisy nets.
 
-Not yet measured against tianshou's RainbowDQN (DESIGN.md's default); the training pipeline that would measure
-it is the next step of the Rainbow issue."""
+Measured side by side with tianshou's RainbowDQN (the starting design's default) on the same env:
+docs/policy.md, "Side by side with tianshou"; docs/DESIGN.md says why this one is kept."""
 
 from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from monoavoid.policy.distributional import project_distribution
 from monoavoid.policy.network import RainbowNet
@@ -51,15 +53,17 @@ class RainbowAgent:
     @torch.no_grad()
     def act(self, features: np.ndarray, explore: bool = True) -> np.ndarray:
         """Greedy actions of (B, 160) features; with `explore` the noisy layers draw fresh noise and use it,
-        whatever the module's train/eval mode (the pitfall DESIGN.md names)."""
+        whatever the module's train/eval mode (the pitfall docs/DESIGN.md names)."""
         self.online.set_noise(explore)
         if explore:
             self.online.reset_noise()
-        q = self.q_values(torch.as_tensor(features, dtype=torch.float32).reshape(-1, self.online.trunk[0].in_features))
+        inputs = cast(nn.Linear, self.online.trunk[0]).in_features
+        q = self.q_values(torch.as_tensor(features, dtype=torch.float32).reshape(-1, inputs))
         self.online.set_noise(True)
         return q.argmax(dim=1).numpy()
 
-    def target_distribution(self, next_obs: torch.Tensor, rewards: torch.Tensor, discounts: torch.Tensor) -> torch.Tensor:
+    def target_distribution(self, next_obs: torch.Tensor, rewards: torch.Tensor,
+                            discounts: torch.Tensor) -> torch.Tensor:
         """Double Q: the online net picks a* in s', the target net's distribution of a* is projected."""
         with torch.no_grad():
             next_action = self.q_values(next_obs).argmax(dim=1)  # online argmax
@@ -87,7 +91,8 @@ class RainbowAgent:
         self.updates += 1
         if self.updates % cfg.target_update_steps == 0:
             self.sync_target()
-        return {"loss": float(loss.detach()), "q_mean": float((torch.exp(log_probs).detach() * self.support).sum(-1).mean())}
+        return {"loss": float(loss.detach()),
+                "q_mean": float((torch.exp(log_probs).detach() * self.support).sum(-1).mean())}
 
     def sync_target(self) -> None:
         self.target.load_state_dict(self.online.state_dict())

@@ -15,7 +15,7 @@ def project_distribution(next_probs: torch.Tensor, rewards: torch.Tensor, discou
     v_min, v_max = float(support[0]), float(support[-1])
     atoms = support.numel()
     delta = (v_max - v_min) / (atoms - 1)
-    tz = (rewards[:, None] + discounts[:, None] * support[None, :]).clamp(v_min, v_max)  # Tz = R^n + (γ^n)z
+    tz = (rewards[:, None] + discounts[:, None] * support[None, :]).clamp(v_min, v_max)  # Tz = R^n + (gamma^n)z
     b = (tz - v_min) / delta  # fractional atom index
     lower, upper = b.floor().long(), b.ceil().long()
     # When b is an integer, lower == upper: give that atom the whole mass.
@@ -27,7 +27,8 @@ def project_distribution(next_probs: torch.Tensor, rewards: torch.Tensor, discou
     return target
 
 
-def n_step_returns(rewards: np.ndarray, dones: np.ndarray, gamma: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def n_step_returns(rewards: np.ndarray, dones: np.ndarray, gamma: float,
+                   n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each t: R_t^(n) = sum_k gamma^k r_{t+k} over at most n steps, stopping at an episode end.
 
     Returns (returns (T,), steps used (T,), done within the window (T,)). The bootstrap index is t + steps."""

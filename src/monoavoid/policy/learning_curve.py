@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from itertools import pairwise
 from pathlib import Path
 
 from monoavoid.figures import pyplot, save_figure
@@ -11,12 +12,14 @@ def plot_learning_curve(runs: dict[str, list[dict]], path: str | Path) -> Path:
     """`runs`: label -> training evaluations (dicts with env_steps, completion_rate, collision_rate, penalty)."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
-    for (label, evaluations), colour in zip(runs.items(), ["tab:blue", "tab:orange", "tab:green", "tab:red"]):
+    for (label, evaluations), colour in zip(runs.items(), ["tab:blue", "tab:orange", "tab:green", "tab:red"],
+                                            strict=False):
         steps = [e["env_steps"] / 1000 for e in evaluations]
-        ax.plot(steps, [e["completion_rate"] for e in evaluations], "o-", color=colour, ms=3, label=f"{label}: completion")
+        ax.plot(steps, [e["completion_rate"] for e in evaluations], "o-", color=colour, ms=3,
+                label=f"{label}: completion")
         ax.plot(steps, [e["collision_rate"] for e in evaluations], "x:", color=colour, ms=3, alpha=0.7,
                 label=f"{label}: collision")
-        for previous, current in zip(evaluations, evaluations[1:]):
+        for previous, current in pairwise(evaluations):
             if current["penalty"] != previous["penalty"]:
                 ax.axvline(previous["env_steps"] / 1000, color=colour, lw=0.8, alpha=0.5)
                 ax.text(previous["env_steps"] / 1000, 1.02, f"lambda {current['penalty']:g}", fontsize=7, color=colour)

@@ -15,7 +15,10 @@ class NoisyLinear(nn.Module):
 
     Noise is drawn by `reset_noise()`; `noise_enabled` (default True) decides whether forward uses it, so
     acting can be noisy in eval mode too (tianshou's stock layer drops noise in eval mode; that is the
-    pitfall DESIGN.md names)."""
+    pitfall docs/DESIGN.md names)."""
+
+    eps_in: torch.Tensor  # buffers (register_buffer below)
+    eps_out: torch.Tensor
 
     def __init__(self, in_features: int, out_features: int, sigma0: float = 0.5) -> None:
         super().__init__()

@@ -40,10 +40,13 @@ class RLPilot:
         pass
 
     @torch.no_grad()
-    def paper_action(self, obs: dict[str, np.ndarray]) -> int:
+    def expected_returns(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """(4,) float32: each paper action's expected return under the C51 distribution, sum_i z_i p_i."""
         features = torch.from_numpy(feature_vector(obs[self.depth_key], obs["kinematics"]))[None]
-        q = (self.net(features) * self.support).sum(-1)[0]  # [4]
-        return int(q.argmax())
+        return (self.net(features) * self.support).sum(-1)[0].numpy()  # [4]
+
+    def paper_action(self, obs: dict[str, np.ndarray]) -> int:
+        return int(np.argmax(self.expected_returns(obs)))
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         return velocity_action(*paper_action_to_velocity(self.paper_action(obs)))

@@ -71,7 +71,8 @@ class PrioritizedReplay:
 
     def add(self, obs: np.ndarray, action: int, reward: float, discount: float, next_obs: np.ndarray) -> None:
         i = self.position
-        self.obs[i], self.action[i], self.reward[i], self.discount[i], self.next_obs[i] = obs, action, reward, discount, next_obs
+        self.obs[i], self.action[i], self.reward[i], self.discount[i], self.next_obs[i] = (
+            obs, action, reward, discount, next_obs)
         self.tree.update(np.array([i]), np.array([self.max_priority**self.alpha]))
         self.position = (i + 1) % self.capacity
         self.count = min(self.count + 1, self.capacity)
@@ -101,8 +102,8 @@ class PrioritizedReplay:
         n = self.count
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "wb") as handle:
-            np.savez(handle, obs=self.obs[:n], next_obs=self.next_obs[:n], action=self.action[:n], reward=self.reward[:n],
-                     discount=self.discount[:n], leaves=self.tree.leaf(np.arange(n)),
+            np.savez(handle, obs=self.obs[:n], next_obs=self.next_obs[:n], action=self.action[:n],
+                     reward=self.reward[:n], discount=self.discount[:n], leaves=self.tree.leaf(np.arange(n)),
                      meta=np.array(json.dumps({"position": self.position, "count": n, "max_priority": self.max_priority,
                                                "capacity": self.capacity, "alpha": self.alpha,
                                                "rng": self.rng.bit_generator.state})))
@@ -115,8 +116,9 @@ class PrioritizedReplay:
         with np.load(path) as data:
             meta = json.loads(str(data["meta"]))
             if meta["capacity"] != self.capacity or meta["alpha"] != self.alpha:
-                raise ValueError(f"{path} holds a replay buffer of capacity {meta['capacity']} and alpha {meta['alpha']}, "
-                                 f"not {self.capacity} and {self.alpha}; delete it to start with an empty buffer")
+                raise ValueError(f"{path} holds a replay buffer of capacity {meta['capacity']} and alpha "
+                                 f"{meta['alpha']}, not {self.capacity} and {self.alpha}; delete it to start with an "
+                                 "empty buffer")
             n = meta["count"]
             self.obs[:n], self.next_obs[:n], self.action[:n] = data["obs"], data["next_obs"], data["action"]
             self.reward[:n], self.discount[:n] = data["reward"], data["discount"]

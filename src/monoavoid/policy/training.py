@@ -17,16 +17,24 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from monoavoid.policy.agent import RainbowAgent, RainbowConfig
 from monoavoid.features import feature_vector
+from monoavoid.policy.agent import RainbowAgent, RainbowConfig
 from monoavoid.policy.replay import PrioritizedReplay
 from monoavoid.sim.rollout import rollout
-from monoavoid.weights_io import atomic_write_text, git_revision, load_tensors, optimizer_tensors, restore_optimizer, save_tensors
+from monoavoid.weights_io import (
+    atomic_write_text,
+    git_revision,
+    load_tensors,
+    optimizer_tensors,
+    restore_optimizer,
+    save_tensors,
+)
 
 log = logging.getLogger(__name__)
 EVAL_SEED = 5_000_000  # held-out seeds for greedy evaluation during training; final evaluations use others
@@ -87,7 +95,9 @@ class _DropImage(gym.ObservationWrapper):
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
-        self.observation_space = gym.spaces.Dict({k: v for k, v in env.observation_space.spaces.items() if k != "image"})
+        space = env.observation_space
+        assert isinstance(space, gym.spaces.Dict)  # wraps StreetCourseEnv
+        self.observation_space = gym.spaces.Dict({k: v for k, v in space.spaces.items() if k != "image"})
 
     def observation(self, observation: dict) -> dict:
         return {k: v for k, v in observation.items() if k != "image"}
@@ -167,8 +177,10 @@ def greedy_evaluation(agent: RainbowAgent, config: TrainPolicyConfig, penalty: f
         results = pool.map(_eval_episode, [(seed + i, weights, support) for i in range(episodes)], chunksize=1)
     outcomes = [o for o, _ in results]
     completed = [n for o, n in results if o == "completed"]
-    return {"completion_rate": outcomes.count("completed") / episodes, "collision_rate": outcomes.count("collision") / episodes,
-            "out_of_bounds_rate": outcomes.count("out_of_bounds") / episodes, "timeout_rate": outcomes.count("timeout") / episodes,
+    return {"completion_rate": outcomes.count("completed") / episodes,
+            "collision_rate": outcomes.count("collision") / episodes,
+            "out_of_bounds_rate": outcomes.count("out_of_bounds") / episodes,
+            "timeout_rate": outcomes.count("timeout") / episodes,
             "episode_length_mean": float(np.mean(completed)) if completed else None}
 
 
@@ -197,8 +209,8 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
     out.mkdir(parents=True, exist_ok=True)
     stages = parse_schedule(config.penalty_schedule)
     agent = RainbowAgent(config.rainbow)
-    state = {"stage": 0, "stage_steps": 0, "env_steps": 0, "updates": 0, "episodes": 0, "wall_s": 0.0,
-             "best_score": list(NO_SCORE), "first_80_steps": None, "evaluations": []}
+    state: dict[str, Any] = {"stage": 0, "stage_steps": 0, "env_steps": 0, "updates": 0, "episodes": 0,
+                             "wall_s": 0.0, "best_score": list(NO_SCORE), "first_80_steps": None, "evaluations": []}
     checkpoint = out / "checkpoint.safetensors"
     if checkpoint.exists():
         tensors, meta = load_tensors(checkpoint, f"monoavoid train-policy --out {out}")
@@ -208,10 +220,12 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         for group in agent.optimizer.param_groups:  # the configured rate, not the saved one (train-policy --lr)
             group["lr"] = config.rainbow.learning_rate
         state = meta["state"]
-        state.setdefault("best_score", [state.pop("best_completion", -1.0), NO_SCORE[1]])  # checkpoints before selection_score
+        # checkpoints before selection_score
+        state.setdefault("best_score", [state.pop("best_completion", -1.0), NO_SCORE[1]])
         log.info("resumed at %d env steps (stage %d)", state["env_steps"], state["stage"])
     elif config.init_weights:
-        weights, _ = load_tensors(config.init_weights, "a policy .safetensors, e.g. src/monoavoid/weights/policy.safetensors")
+        weights, _ = load_tensors(config.init_weights,
+                                  "a policy .safetensors, e.g. src/monoavoid/weights/policy.safetensors")
         agent.online.load_state_dict(weights)
         agent.target.load_state_dict(weights)
         log.info("starting from %s", config.init_weights)
@@ -223,15 +237,16 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         log.info("replay buffer restored: %d transitions", len(replay))
     writer = SummaryWriter(str(out / "tensorboard"))
     gamma, n = config.rainbow.gamma, config.rainbow.n_step
-    returns = deque(maxlen=50)
-    completions = deque(maxlen=50)
+    returns: deque[float] = deque(maxlen=50)
+    completions: deque[bool] = deque(maxlen=50)
 
     def save(path: Path) -> None:
         opt_tensors, opt_meta = optimizer_tensors(agent.optimizer)
         tensors = {**{f"online.{k}": v for k, v in agent.online.state_dict().items()},
                    **{f"target.{k}": v for k, v in agent.target.state_dict().items()}, **opt_tensors}
         if config.save_replay:
-            replay.save(replay_path)  # first: a kill between the two leaves a buffer older than the checkpoint, never newer
+            # first: a kill between the two leaves a buffer older than the checkpoint, never newer
+            replay.save(replay_path)
         save_tensors(path, tensors, {"config": asdict(config), "optimizer": opt_meta, "state": state})
 
     def budget_left() -> bool:
@@ -244,7 +259,8 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
                                          autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         obs, _ = envs.reset(seed=[config.seed * 100_000 + state["episodes"] + i for i in range(config.envs)])
         features = source.features(obs)
-        windows = [deque() for _ in range(config.envs)]  # pending (features, action, reward) per env for n-step
+        # pending (features, action, reward) per env for n-step
+        windows: list[deque[tuple[np.ndarray, int, float]]] = [deque() for _ in range(config.envs)]
         episode_return = np.zeros(config.envs)
         start = time.perf_counter()
         try:
@@ -255,9 +271,9 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
                 done = terminated | truncated
                 final = next_features.copy()
                 if "final_obs" in infos:
-                    for i in np.flatnonzero(done):
-                        final_obs = {k: v[None] for k, v in infos["final_obs"][i].items()}
-                        final[i] = source.features(final_obs)[0]
+                    for d in np.flatnonzero(done):
+                        final_obs = {k: v[None] for k, v in infos["final_obs"][d].items()}
+                        final[d] = source.features(final_obs)[0]
                 for i in range(config.envs):
                     windows[i].append((features[i], int(actions[i]), float(rewards[i])))
                     episode_return[i] += rewards[i]
@@ -300,15 +316,17 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
                         state["first_80_steps"] = state["env_steps"]
                     # Every evaluated network is kept (~0.75 MB each), so a later selection on more validation
                     # courses than the in-training evaluation can afford is possible (e.g. for episode length).
-                    save_tensors(out / "snapshots" / f"steps_{state['env_steps']:07d}.safetensors", agent.online.state_dict(),
+                    save_tensors(out / "snapshots" / f"steps_{state['env_steps']:07d}.safetensors",
+                                 agent.online.state_dict(),
                                  {"config": asdict(config), "evaluation": evaluation, "penalty": penalty})
                     if selection_score(evaluation) > tuple(state["best_score"]):
                         state["best_score"] = list(selection_score(evaluation))
                         save_tensors(out / f"best_stage{state['stage']}.safetensors", agent.online.state_dict(),
                                      {"config": asdict(config), "evaluation": evaluation, "penalty": penalty})
-                    message = (f"{state['env_steps']} steps, stage {state['stage']} (lambda {penalty:g}): greedy completion "
-                               f"{evaluation['completion_rate']:.2f}, collision {evaluation['collision_rate']:.2f}, "
-                               f"{state['env_steps'] / max(state['wall_s'] + time.perf_counter() - start, 1e-9):.0f} steps/s")
+                    message = (
+                        f"{state['env_steps']} steps, stage {state['stage']} (lambda {penalty:g}): greedy completion "
+                        f"{evaluation['completion_rate']:.2f}, collision {evaluation['collision_rate']:.2f}, "
+                        f"{state['env_steps'] / max(state['wall_s'] + time.perf_counter() - start, 1e-9):.0f} steps/s")
                     log.info(message)
                     if progress:
                         progress(message)
@@ -332,7 +350,8 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         state["best_score"] = list(NO_SCORE)  # each stage keeps its own best
         save(checkpoint)
     writer.close()
-    summary = {"config": asdict(config), **{k: state[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps", "stage")},
+    summary = {"config": asdict(config),
+               **{k: state[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps", "stage")},
                "evaluations": state["evaluations"], "git_revision": git_revision()}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     return summary

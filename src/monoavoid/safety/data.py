@@ -70,7 +70,7 @@ def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS) -> Coll
                 parts["episode"][-1] = parts["episode"][-1] + (source << SOURCE_SHIFT)
                 episode = parts["episode"][-1]
                 starts = np.flatnonzero(np.r_[True, np.diff(episode) != 0])
-                for seed, outcome in zip(episode[starts], shard["outcome"]):
+                for seed, outcome in zip(episode[starts], shard["outcome"], strict=False):
                     outcomes[int(seed)] = str(outcome)
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
     labels = episode_labels(arrays["collided"], arrays["episode"], horizon)

@@ -34,7 +34,7 @@ def evaluate_collision(net: AnyCollisionNet, data: CollisionData, seed: int = 0,
     figures["reliability"] = reliability(p, data.labels)
     figures["alarms"] = alarm_statistics(p, data.labels, data.collided, data.episode, threshold)
     outcomes = list(data.outcomes.values())
-    figures["data"] = {"episodes": data.episodes, "frames": int(len(data.labels)), "positive_frames": int(data.labels.sum()),
+    figures["data"] = {"episodes": data.episodes, "frames": len(data.labels), "positive_frames": int(data.labels.sum()),
                        "collision_episodes": outcomes.count("collision"), "threshold": threshold}
     return figures, p
 
@@ -57,7 +57,8 @@ def collision_figure(figures: dict, path: str | Path, title: str = "") -> Path:
     if len(lead):
         ax2.hist(lead, bins=np.arange(-0.5, max(lead.max(), 12) + 1.5, 1), color="tab:red", alpha=0.8)
     ax2.set(xlabel="warning lead time (steps of 0.1 s; 0 = missed)", ylabel="collisions",
-            title=f"{figures['alarms']['collision_episodes']} collisions, {figures['alarms']['missed_collisions']} missed")
+            title=f"{figures['alarms']['collision_episodes']} collisions, "
+                  f"{figures['alarms']['missed_collisions']} missed")
     fig.suptitle(title)
     fig.tight_layout()
     return save_figure(fig, path)

@@ -2,7 +2,7 @@
 
 The paper's predictor reads one frame (Table 4). A single frame cannot show a parked car the drone is passing,
 once the car has left the camera's view, and such side collisions are most of the frames it misses
-(README, "Collision predictor"). `history=(10, 20)` appends the vectors of 10 and 20 steps ago (1 s and 2 s):
+(docs/safety.md). `history=(10, 20)` appends the vectors of 10 and 20 steps ago (1 s and 2 s):
 160 * 3 inputs, the rest of Table 4 unchanged. Before an episode has that many steps, its first frame stands in.
 The empty history is the paper's network.
 """
@@ -18,7 +18,7 @@ import numpy as np
 def check_history(history: Sequence[int]) -> tuple[int, ...]:
     """Validated offsets as a sorted tuple; ValueError naming the bad entry."""
     offsets = tuple(int(o) for o in history)
-    for offset, raw in zip(offsets, history):
+    for offset, raw in zip(offsets, history, strict=True):
         if offset < 1 or offset != raw:
             raise ValueError(f"history offsets are whole numbers of steps >= 1 (e.g. 10,20), got {raw!r}")
     if len(set(offsets)) != len(offsets):

@@ -35,6 +35,6 @@ def episode_labels(collided: np.ndarray, episode: np.ndarray, horizon: int = HOR
         return labels
     starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])
     ends = np.r_[starts[1:], len(episode)]
-    for start, end in zip(starts, ends):
+    for start, end in zip(starts, ends, strict=True):
         labels[start:end] = collision_labels(collided[start:end], horizon)
     return labels

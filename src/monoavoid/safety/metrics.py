@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 
@@ -53,7 +55,7 @@ def paper_protocol(p: np.ndarray, labels: np.ndarray, batches: int = 25_000, neg
     result["f1_batch_mean"] = float(np.mean(batch_f1))
     result["f1_batch_se"] = float(np.std(batch_f1) / np.sqrt(batches))
     result.update(batches=batches, negatives_per_batch=negatives, positives_per_batch=positives,
-                  distinct_positive_frames=int(len(pos)), distinct_negative_frames=int(len(neg)))
+                  distinct_positive_frames=len(pos), distinct_negative_frames=len(neg))
     return result
 
 
@@ -82,7 +84,7 @@ def protocol_interval(p: np.ndarray, labels: np.ndarray, episode: np.ndarray, th
     draws = np.array([figures(np.bincount(rng.integers(0, n, n), minlength=n).astype(float)) for _ in range(resamples)])
     draws = draws[np.isfinite(draws).all(axis=1)]  # a resample with no positive frame has no recall
     point = figures(np.ones(n))
-    result = {"episodes": n, "resamples": int(len(draws))}
+    result: dict[str, Any] = {"episodes": n, "resamples": len(draws)}
     for k, name in enumerate(("precision", "recall", "f1")):
         low, high = np.percentile(draws[:, k], [2.5, 97.5])
         result[name] = float(point[k])
@@ -123,7 +125,7 @@ def reliability(p: np.ndarray, labels: np.ndarray, bins: int = 10) -> dict:
     p = np.asarray(p, np.float64)
     y = np.asarray(labels, bool)
     which = np.minimum((p * bins).astype(int), bins - 1)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for b in range(bins):
         m = which == b
         rows.append({"low": b / bins, "high": (b + 1) / bins, "count": int(m.sum()),
@@ -151,32 +153,32 @@ def alarm_statistics(p: np.ndarray, labels: np.ndarray, collided: np.ndarray, ep
     starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])
     ends = np.r_[starts[1:], len(episode)]
     lead_times, false_alarms, episodes_with_false_alarm = [], [], 0
-    for start, end in zip(starts, ends):
+    for start, end in zip(starts, ends, strict=True):
         a = alarm[start:end]
         rising = np.flatnonzero(a & ~np.r_[False, a[:-1]])
         falling = np.flatnonzero(a & ~np.r_[a[1:], False]) + 1  # one past the last alarm step of each run
         run_labels = labels[start:end]
-        false = int(sum(not run_labels[r:f].any() for r, f in zip(rising, falling)))
+        false = int(sum(not run_labels[r:f].any() for r, f in zip(rising, falling, strict=True)))
         false_alarms.append(false)
         episodes_with_false_alarm += false > 0
         if collided[end - 1]:
-            lead = 0
+            lead_steps = 0
             k = end - 1 - start
             while k >= 0 and a[k]:
-                lead += 1
+                lead_steps += 1
                 k -= 1
-            lead_times.append(lead)
+            lead_times.append(lead_steps)
     lead = np.asarray(lead_times, int)
-    return {"collision_episodes": int(len(lead)), "missed_collisions": int(np.sum(lead == 0)),
+    return {"collision_episodes": len(lead), "missed_collisions": int(np.sum(lead == 0)),
             "lead_time_steps": lead.tolist(),
             "lead_time_median_steps": float(np.median(lead[lead > 0])) if np.any(lead > 0) else None,
             "false_alarms_per_episode": float(np.mean(false_alarms)) if false_alarms else float("nan"),
             "episodes_with_false_alarm_rate": episodes_with_false_alarm / max(len(starts), 1),
-            "episodes": int(len(starts))}
+            "episodes": len(starts)}
 
 
 def natural_balance(p: np.ndarray, labels: np.ndarray, threshold: float = 0.5) -> dict:
     result = confusion_metrics(p, labels, threshold)
     result.update(auroc=roc_auc(p, labels), average_precision=average_precision(p, labels),
-                  frames=int(len(labels)), positive_frames=int(np.sum(labels)))
+                  frames=len(labels), positive_frames=int(np.sum(labels)))
     return result

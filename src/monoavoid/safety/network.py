@@ -11,6 +11,8 @@ from different initialisations on the same data."""
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 from torch import nn
 
@@ -53,23 +55,27 @@ class CollisionEnsemble(nn.Module):
     """Several CollisionNets with one history; P(collision) is the mean of the members' probabilities.
 
     Averaging independently initialised members cancels part of each one's idiosyncratic false alarms
-    (README, "Collision predictor": members 0.949-0.959 F1 on fresh courses, their average higher)."""
+    (docs/safety.md: members 0.949-0.959 F1 on fresh courses, their average higher)."""
 
     def __init__(self, members: int, history: tuple[int, ...] = ()) -> None:
         super().__init__()
         if members < 2:
             raise ValueError(f"an ensemble needs >= 2 members, got {members}")
-        self.members = nn.ModuleList(CollisionNet(history=history) for _ in range(members))
-        self.history = self.members[0].history
+        nets = [CollisionNet(history=history) for _ in range(members)]
+        self.members = nn.ModuleList(nets)
+        self.history = nets[0].history
 
     def forward(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Logits [B, 2] whose softmax is the members' mean (no collision, collision) probabilities."""
-        mean = torch.stack([torch.softmax(m(features, action), dim=1) for m in self.members]).mean(dim=0)
+        mean = torch.stack([torch.softmax(m(features, action), dim=1) for m in self._nets()]).mean(dim=0)
         return torch.log(mean.clamp_min(1e-12))
 
     @torch.no_grad()
     def collision_probability(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return torch.stack([m.collision_probability(features, action) for m in self.members]).mean(dim=0)
+        return torch.stack([m.collision_probability(features, action) for m in self._nets()]).mean(dim=0)
+
+    def _nets(self) -> list[CollisionNet]:
+        return cast("list[CollisionNet]", list(self.members))
 
 
 AnyCollisionNet = CollisionNet | CollisionEnsemble

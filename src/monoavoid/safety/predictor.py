@@ -8,10 +8,10 @@ import numpy as np
 import torch
 
 from monoavoid.features import feature_vector
+from monoavoid.registry import load_weights
 from monoavoid.safety.history import FrameHistory
 from monoavoid.safety.network import AnyCollisionNet, CollisionEnsemble, CollisionNet
 from monoavoid.sim.actions import nearest_paper_action
-from monoavoid.registry import load_weights
 from monoavoid.weights_io import WeightsError
 
 TRAIN_COMMAND = ("monoavoid collect-collision --pilot rl|straight --out data/collision_rl`, then "
@@ -23,7 +23,8 @@ def load_collision_net(weights: str | Path) -> tuple[AnyCollisionNet, dict]:
     tensors, sidecar = loaded.tensors, loaded.sidecar
     history = tuple(sidecar.get("history", ()))
     try:
-        net = CollisionEnsemble(int(sidecar["members"]), history) if "members" in sidecar else CollisionNet(history=history)
+        net = (CollisionEnsemble(int(sidecar["members"]), history) if "members" in sidecar
+               else CollisionNet(history=history))
         net.load_state_dict(tensors)
     except (RuntimeError, ValueError) as error:
         raise WeightsError(f"weights file {loaded.path} is not a collision predictor with the history and members its "

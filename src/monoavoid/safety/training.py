@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -25,8 +26,15 @@ from monoavoid.safety.data import SOURCE_SHIFT, CollisionData, load_collision_da
 from monoavoid.safety.history import check_history, stacked_features
 from monoavoid.safety.metrics import natural_balance, paper_protocol
 from monoavoid.safety.network import AnyCollisionNet, CollisionEnsemble, CollisionNet
-from monoavoid.weights_io import (atomic_write_text, changed_settings, git_revision, load_tensors, optimizer_tensors,
-                                  restore_optimizer, save_tensors)
+from monoavoid.weights_io import (
+    atomic_write_text,
+    changed_settings,
+    git_revision,
+    load_tensors,
+    optimizer_tensors,
+    restore_optimizer,
+    save_tensors,
+)
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +71,7 @@ class TrainCollisionConfig:
     """0: validate and keep the network as trained. In (0, 1): validate and keep an exponential moving average of
     its weights instead (Polyak averaging: after every batch, average <- ema * average + (1 - ema) * weights).
     The trained weights swing from one validation to the next (protocol F1 0.90-0.97 late in training); their
-    average does not (README, "Collision predictor")."""
+    average does not (docs/safety.md)."""
     notes: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -86,7 +94,7 @@ def split_by_episode(data: CollisionData, val_fraction: float, seed: int) -> tup
     """Boolean train and validation masks over frames; whole episodes go to one side."""
     seeds = np.array(sorted(data.outcomes))
     rng = np.random.default_rng(seed)
-    val_seeds = rng.choice(seeds, max(1, int(round(val_fraction * len(seeds)))), replace=False)
+    val_seeds = rng.choice(seeds, max(1, round(val_fraction * len(seeds))), replace=False)
     val = np.isin(data.episode, val_seeds)
     return ~val, val
 
@@ -130,9 +138,9 @@ def _split(config: TrainCollisionConfig, data: CollisionData) -> Split:
         raise ValueError(f"{', '.join(config.data)}: {int(train.labels.sum())} positive training frames and "
                          f"{int(val.labels.sum())} positive validation frames; collect more episodes (or a pilot "
                          "that collides more)")
-    sizes = {"frames": int(len(data.labels)), "positive_frames": int(data.labels.sum()), "episodes": data.episodes,
-             "train_frames": int(len(train.labels)), "train_positive_frames": int(train.labels.sum()),
-             "val_frames": int(len(val.labels)), "val_positive_frames": int(val.labels.sum()),
+    sizes = {"frames": len(data.labels), "positive_frames": int(data.labels.sum()), "episodes": data.episodes,
+             "train_frames": len(train.labels), "train_positive_frames": int(train.labels.sum()),
+             "val_frames": len(val.labels), "val_positive_frames": int(val.labels.sum()),
              "val_episodes": val.episodes}
     return train, val, sizes
 
@@ -166,7 +174,8 @@ def _train_ensemble(config: TrainCollisionConfig, split: Split, progress: Callab
         "config": asdict(config), "history": list(config.history), "members": config.members, "data": sizes,
         "validation": entry, "member_validation": member_validation, "git_revision": git_revision()})
     if progress:
-        progress(f"ensemble of {config.members}: val AP {entry['val_ap']:.3f}, protocol F1 {entry['val_protocol_f1']:.3f}")
+        progress(f"ensemble of {config.members}: val AP {entry['val_ap']:.3f}, "
+                 f"protocol F1 {entry['val_protocol_f1']:.3f}")
     summary = {"config": asdict(config), "data": sizes, "batches": config.batches,
                "wall_s": sum(s["wall_s"] for s in summaries), "best_score": entry[SELECT_BY[config.select_by]],
                "best_batches": [s["best_batches"] for s in summaries], "validation": entry,
@@ -176,7 +185,8 @@ def _train_ensemble(config: TrainCollisionConfig, split: Split, progress: Callab
 
 
 RESUMABLE_CHANGES = ("batches", "eval_every", "members", "out_dir", "notes")
-"""Settings a resumed run may change: how long it trains, how often it is evaluated, how many members, where it lives."""
+"""Settings a resumed run may change: how long it trains, how often it is evaluated, how many members, where it
+lives."""
 
 
 def _check_same_settings(saved: dict, config: TrainCollisionConfig, out: Path) -> None:
@@ -204,7 +214,7 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     # What is validated and kept: the network itself, or the moving average of its weights (config.ema).
     kept = copy.deepcopy(net) if config.ema else net
-    state = {"batches": 0, "wall_s": 0.0, "best_score": -1.0, "best_batches": 0, "history": []}
+    state: dict[str, Any] = {"batches": 0, "wall_s": 0.0, "best_score": -1.0, "best_batches": 0, "history": []}
     checkpoint = out / "checkpoint.safetensors"
     if checkpoint.exists():
         tensors, meta = load_tensors(checkpoint, f"monoavoid train-collision --out {out}")
@@ -217,7 +227,7 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
         state.setdefault("best_score", state.pop("best_ap", -1.0))  # checkpoints from before select_by
         log.info("resumed at batch %d", state["batches"])
     rng = np.random.default_rng([seed, state["batches"]])
-    n_pos = max(1, int(round(config.batch_size * config.positive_fraction)))
+    n_pos = max(1, round(config.batch_size * config.positive_fraction))
     n_neg = config.batch_size - n_pos
     features, actions = torch.from_numpy(network_inputs(net, train)), torch.from_numpy(train.actions)
     val_features = network_inputs(net, val)
@@ -234,13 +244,14 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
         optimizer.step()
         if config.ema:
             with torch.no_grad():
-                for average, weight in zip(kept.parameters(), net.parameters()):
+                for average, weight in zip(kept.parameters(), net.parameters(), strict=True):
                     average.lerp_(weight, 1 - config.ema)
         state["batches"] += 1
         if state["batches"] % 100 == 0:
             writer.add_scalar("train/loss", loss.item(), state["batches"])
         if state["batches"] % config.eval_every == 0 or state["batches"] == config.batches:
-            entry = {"batches": state["batches"], **_validation_entry(predict(kept, val_features, val.actions), val, config.seed)}
+            entry = {"batches": state["batches"],
+                     **_validation_entry(predict(kept, val_features, val.actions), val, config.seed)}
             state["history"].append(entry)
             for key, value in entry.items():
                 if key != "batches":
@@ -251,11 +262,13 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
                 state["best_score"] = entry[SELECT_BY[config.select_by]]
                 state["best_batches"] = state["batches"]
                 save_tensors(out / "best.safetensors", kept.state_dict(), {
-                    "config": asdict(config), "history": list(config.history), "seed": seed, "data": sizes, "validation": entry,
+                    "config": asdict(config), "history": list(config.history), "seed": seed, "data": sizes,
+                    "validation": entry,
                     "git_revision": git_revision()})
             opt_tensors, opt_meta = optimizer_tensors(optimizer)
             averaged = {f"ema.{k}": v for k, v in kept.state_dict().items()} if config.ema else {}
-            save_tensors(checkpoint, {**{f"net.{k}": v for k, v in net.state_dict().items()}, **averaged, **opt_tensors},
+            save_tensors(checkpoint,
+                         {**{f"net.{k}": v for k, v in net.state_dict().items()}, **averaged, **opt_tensors},
                          {"config": asdict(config), "optimizer": opt_meta, "state": state})
             message = (f"batch {state['batches']}: val loss {entry['val_loss']:.4f}, AP {entry['val_ap']:.3f}, "
                        f"recall {entry['val_recall']:.3f}, protocol F1 {entry['val_protocol_f1']:.3f}")
@@ -263,7 +276,8 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
             if progress:
                 progress(message)
     writer.close()
-    summary = {"config": asdict(config), "seed": seed, "data": sizes, **{k: state[k] for k in ("batches", "wall_s", "best_score", "best_batches")},
+    summary = {"config": asdict(config), "seed": seed, "data": sizes,
+               **{k: state[k] for k in ("batches", "wall_s", "best_score", "best_batches")},
                "history": state["history"], "git_revision": git_revision()}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     return summary
@@ -277,7 +291,8 @@ def export_collision_weights(run_dir: str | Path, dest: str | Path, evaluation: 
     summary_path = run_dir / "summary.json"
     if summary_path.exists():
         summary = json.loads(summary_path.read_text())
-        sidecar.update(wall_s=summary["wall_s"], batches_trained=summary["batches"], best_batches=summary["best_batches"])
+        sidecar.update(wall_s=summary["wall_s"], batches_trained=summary["batches"],
+                       best_batches=summary["best_batches"])
     if evaluation is not None:
         sidecar["evaluation"] = evaluation
     return save_tensors(dest, tensors, sidecar)

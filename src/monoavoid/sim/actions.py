@@ -47,7 +47,8 @@ def paper_action_to_velocity(action: int | np.integer) -> np.ndarray:
     try:
         index = int(action)
     except (TypeError, ValueError):
-        raise ValueError(f"paper action must be an integer in 0..3 (LEFT, FORWARD, RIGHT, REVERSE), got {action!r}") from None
+        raise ValueError("paper action must be an integer in 0..3 (LEFT, FORWARD, RIGHT, REVERSE), "
+                         f"got {action!r}") from None
     if not 0 <= index < len(PaperAction) or index != action:
         raise ValueError(f"paper action must be an integer in 0..3 (LEFT, FORWARD, RIGHT, REVERSE), got {action!r}")
     return _TABLE[index].copy()

@@ -52,7 +52,7 @@ def _create_gl_context(width: int, height: int) -> object:
     try:
         context = gl_context_class()(width, height)
         context.make_current()
-    except Exception as error:  # noqa: BLE001 - rewrap whatever the GL backend raised
+    except Exception as error:  # rewrap whatever the GL backend raised
         backend = os.environ.get("MUJOCO_GL", "(unset)")
         raise RuntimeError(
             f"could not create an off-screen OpenGL context with MUJOCO_GL={backend}: {error}. "
@@ -112,7 +112,8 @@ class CameraRenderer:
         mujoco.mjr_render(viewport, self._scene, self._mjr)
         mujoco.mjr_readPixels(rgb, depth, viewport, self._mjr)
 
-    def place_front_camera(self, data: mujoco.MjData, position: np.ndarray, roll: float, pitch: float, yaw: float) -> None:
+    def place_front_camera(self, data: mujoco.MjData, position: np.ndarray, roll: float, pitch: float,
+                           yaw: float) -> None:
         """Pose the front camera: ahead of the drone, yaw from the body, roll/pitch per the gimbal setting."""
         cam = self.camera
         tilt = math.radians(cam.pitch_up_deg)

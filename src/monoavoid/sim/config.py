@@ -10,6 +10,7 @@ import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 
 class ActionMode(str, enum.Enum):
@@ -145,7 +146,8 @@ class CameraConfig:
                 f"{size} px is not divisible by depth_block_px={self.depth_block_px}; the depth min-pooling "
                 f"needs whole blocks (e.g. 256x144 with 16 px blocks gives the paper's 9x16 map)",
             )
-        _require(0 < self.horizontal_fov_deg < 170, "horizontal_fov_deg", f"must lie in (0, 170), got {self.horizontal_fov_deg}")
+        _require(0 < self.horizontal_fov_deg < 170, "horizontal_fov_deg",
+                 f"must lie in (0, 170), got {self.horizontal_fov_deg}")
         _require(self.max_depth_m > 0, "max_depth_m", f"must be positive, got {self.max_depth_m}")
 
     @property
@@ -179,7 +181,7 @@ class EnvConfig:
     collision_penalty: float = 20.0
     """lambda: reward on collision or out of bounds is -lambda (paper: 20, 30, 40)."""
     max_nominal_steps: int = 600
-    """Timeout over steps flown by the nominal pilot (see DESIGN.md: contingency steps do not count)."""
+    """Timeout over steps flown by the nominal pilot (docs/DESIGN.md: contingency steps do not count)."""
     max_total_steps: int = 1200
     """Hard cap on all steps of an episode."""
     kinematics_noise_std: float = 0.0
@@ -201,7 +203,8 @@ class EnvConfig:
             "max_total_steps",
             f"must be >= max_nominal_steps ({self.max_nominal_steps}), got {self.max_total_steps}",
         )
-        _require(self.kinematics_noise_std >= 0, "kinematics_noise_std", f"must be >= 0, got {self.kinematics_noise_std}")
+        _require(self.kinematics_noise_std >= 0, "kinematics_noise_std",
+                 f"must be >= 0, got {self.kinematics_noise_std}")
 
     @property
     def physics_dt_s(self) -> float:
@@ -214,14 +217,14 @@ class EnvConfig:
         return out
 
     @classmethod
-    def from_overrides(cls, **overrides: object) -> "EnvConfig":
+    def from_overrides(cls, **overrides: object) -> EnvConfig:
         """Build a config from flat keyword overrides, routing each to its component.
 
         ``EnvConfig.from_overrides(track_half_width_m=4, collision_penalty=30)`` sets the course's track width
         and the env's penalty. Unknown names raise ValueError listing the valid ones.
         """
         parts: dict[str, dict[str, object]] = {"course": {}, "drone": {}, "camera": {}}
-        top: dict[str, object] = {}
+        top: dict[str, Any] = {}
         component_types = {"course": CourseConfig, "drone": DroneConfig, "camera": CameraConfig}
         top_names = {f.name for f in dataclasses.fields(cls)}
         for key, value in overrides.items():
@@ -238,5 +241,5 @@ class EnvConfig:
         for part, ctype in component_types.items():
             if parts[part]:
                 base = top.get(part, ctype())
-                top[part] = dataclasses.replace(base, **parts[part])  # type: ignore[arg-type]
-        return cls(**top)  # type: ignore[arg-type]
+                top[part] = dataclasses.replace(base, **parts[part])
+        return cls(**top)

@@ -1,13 +1,15 @@
 """What varies from one episode to the next, drawn from the episode's generator (pure numpy, no MuJoCo).
 
 A `CourseLayout` is the complete, serialisable description of one course: where each car is parked, which
-model and paint it has, which street plan (houses and trees) is shown, how it is tinted and lit. The scene applies it by moving bodies and
-swapping materials, never by rebuilding the model (rebuilding costs ~270 ms and leaks; moving costs nothing).
+model and paint it has, which street plan (houses and trees) is shown, how it is tinted and lit. The scene applies
+it by moving bodies and swapping materials, never by rebuilding the model (rebuilding costs ~270 ms and leaks;
+moving costs nothing).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -92,6 +94,11 @@ class CourseLayout:
         }
 
 
+def _rgb(values: np.ndarray) -> tuple[float, float, float]:
+    """An RGB triple of Python floats from a 3-element array."""
+    return cast("tuple[float, float, float]", tuple(float(v) for v in values))
+
+
 def sample_layout(
     config: CourseConfig,
     rng: np.random.Generator,
@@ -121,15 +128,15 @@ def sample_layout(
             y_m=float(lateral[i]),
             yaw_deg=float(yaw[i]),
             model=int(models[i]),
-            paint=tuple(float(v) for v in np.clip(np.array(CAR_PAINTS[paints[i]]) * paint_jitter[i], 0, 1)),
+            paint=_rgb(np.clip(np.array(CAR_PAINTS[paints[i]]) * paint_jitter[i], 0, 1)),
         )
         for i in range(n_cars)
     )
     return CourseLayout(
         cars=cars,
         street_plan=int(rng.integers(0, n_plans)),
-        facade_tint=tuple(tuple(float(v) for v in t) for t in rng.uniform(0.7, 1.0, (n_facades, 3))),
-        foliage_tint=tuple(float(v) for v in rng.uniform(0.65, 1.0, 3)),
+        facade_tint=tuple(_rgb(t) for t in rng.uniform(0.7, 1.0, (n_facades, 3))),
+        foliage_tint=_rgb(rng.uniform(0.65, 1.0, 3)),
         road_material=int(rng.integers(0, n_roads)),
         sun_azimuth_deg=float(rng.uniform(0, 360)),
         sun_elevation_deg=float(rng.uniform(25, 70)),

@@ -72,7 +72,7 @@ OUTCOMES = ("completed", "collision", "out_of_bounds", "timeout")
 class StreetCourseEnv(gym.Env):
     """See the module docstring (Gymnasium's sections)."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012 - gymnasium's instance-overridable dict
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides: Any) -> None:
         if config is None:
@@ -96,7 +96,7 @@ class StreetCourseEnv(gym.Env):
             self.action_space: gym.Space = gym.spaces.Discrete(len(PaperAction))
         else:
             self.action_space = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
-        self.observation_space = gym.spaces.Dict(
+        self.observation_space: gym.spaces.Dict = gym.spaces.Dict(
             {
                 "image": gym.spaces.Box(0, 255, (cam.height_px, cam.width_px, 3), np.uint8),
                 "depth": gym.spaces.Box(0.0, cam.max_depth_m, cam.depth_shape, np.float32),
@@ -306,7 +306,7 @@ class StreetCourseEnv(gym.Env):
         }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__init__(state["config"], state["render_mode"])
+        type(self).__init__(self, state["config"], state["render_mode"])
         if state["np_random"] is not None:
             self._np_random = np.random.Generator(np.random.PCG64())
             self._np_random.bit_generator.state = state["np_random"]

@@ -115,13 +115,15 @@ class Mesh:
         radii = np.asarray(radii, float)
 
         def point(p: float, t: float) -> np.ndarray:
-            return np.asarray(centre, float) + radii * np.array([math.cos(p) * math.cos(t), math.cos(p) * math.sin(t), math.sin(p)])
+            return np.asarray(centre, float) + radii * np.array([math.cos(p) * math.cos(t), math.cos(p) * math.sin(t),
+                                                                 math.sin(p)])
 
         for i in range(stacks):
             for j in range(slices):
                 quad = np.array([point(phi[i], theta[j]), point(phi[i], theta[j + 1]),
                                  point(phi[i + 1], theta[j + 1]), point(phi[i + 1], theta[j])])
-                uv = np.array([[j, i], [j + 1, i], [j + 1, i + 1], [j, i + 1]], float) / np.array([slices / 3, stacks / 2])
+                uv = (np.array([[j, i], [j + 1, i], [j + 1, i + 1], [j, i + 1]], float)
+                      / np.array([slices / 3, stacks / 2]))
                 self.add_quad(quad, uv)
 
     def mjcf(self, name: str) -> str:

@@ -68,7 +68,7 @@ class DepthDodgePilot:
         self.bearings = column_bearings_rad(self.config)
         self.tan_bearings = np.tan(self.bearings)
         half = self.config.course.track_half_width_m - 0.5
-        self.candidates = np.linspace(-half, half, int(round(2 * half / 0.1)) + 1)
+        self.candidates = np.linspace(-half, half, round(2 * half / 0.1) + 1)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -139,5 +139,5 @@ def make_pilot(name: str, config: EnvConfig | None = None) -> Pilot:
     raise ValueError(f"unknown pilot {name!r}; choose 'straight' or 'dodge'")
 
 
-__all__ = ["Pilot", "StraightPilot", "DepthDodgePilot", "make_pilot", "column_bearings_rad", "MIDDLE_ROWS"]
+__all__ = ["MIDDLE_ROWS", "DepthDodgePilot", "Pilot", "StraightPilot", "column_bearings_rad", "make_pilot"]
 

@@ -92,7 +92,8 @@ def car_meshes(model_index: int) -> dict[str, Mesh]:
     cabin_half_h = (spec.height_m - body_top) / 2
     cabin_x = -0.05 * spec.length_m
     paint, glass, dark, lights = Mesh(), Mesh(), Mesh(), Mesh()
-    paint.add_box((0, 0, (body_top + CAR_CLEARANCE_M) / 2), (half_l, half_w, (body_top - CAR_CLEARANCE_M) / 2), bottom=True)
+    paint.add_box((0, 0, (body_top + CAR_CLEARANCE_M) / 2), (half_l, half_w, (body_top - CAR_CLEARANCE_M) / 2),
+                  bottom=True)
     glass.add_box((cabin_x, 0, body_top + cabin_half_h), (0.27 * spec.length_m, 0.9 * half_w, cabin_half_h), top=False)
     paint.add_box((cabin_x, 0, spec.height_m - 0.025), (0.28 * spec.length_m, 0.92 * half_w, 0.03), bottom=True)
     wheel_r = 0.32
@@ -197,7 +198,8 @@ def build_scene_xml(config: EnvConfig) -> tuple[str, dict[str, bytes]]:
         '<texture name="roof" type="2d" file="roof.png"/>',
         '<texture name="foliage" type="2d" file="foliage.png"/>',
         '<texture name="bark" type="2d" file="bark.png"/>',
-        '<texture name="sky" type="skybox" builtin="gradient" rgb1="0.45 0.65 0.9" rgb2="0.92 0.95 1" width="512" height="512"/>',
+        '<texture name="sky" type="skybox" builtin="gradient" rgb1="0.45 0.65 0.9" rgb2="0.92 0.95 1" '
+        'width="512" height="512"/>',
     ]
     materials += [
         f'<material name="sidewalk" texture="sidewalk" texrepeat="{x_half / 1.5:.4g} 1" specular="0.05"/>',
@@ -216,9 +218,12 @@ def build_scene_xml(config: EnvConfig) -> tuple[str, dict[str, bytes]]:
             meshes.append(mesh.mjcf(f"carmodel{model_index}_{part}"))
 
     world = [
-        '<light name="sun" directional="true" castshadow="false" pos="0 0 50" dir="0.3 0.2 -1" diffuse="0.7 0.7 0.7" specular="0.2 0.2 0.2"/>',
-        f'<geom name="ground" type="plane" size="{_fmt(x_half + 60, 80, 40)}" pos="{_fmt(x_mid, 0, 0)}" material="grass" {SOLID}/>',
-        f'<geom name="road" type="plane" size="{_fmt(x_half, road_w, 12)}" pos="{_fmt(x_mid, 0, 0.005)}" material="road0" {SOLID}/>',
+        '<light name="sun" directional="true" castshadow="false" pos="0 0 50" dir="0.3 0.2 -1" '
+        'diffuse="0.7 0.7 0.7" specular="0.2 0.2 0.2"/>',
+        f'<geom name="ground" type="plane" size="{_fmt(x_half + 60, 80, 40)}" pos="{_fmt(x_mid, 0, 0)}" '
+        f'material="grass" {SOLID}/>',
+        f'<geom name="road" type="plane" size="{_fmt(x_half, road_w, 12)}" pos="{_fmt(x_mid, 0, 0.005)}" '
+        f'material="road0" {SOLID}/>',
     ]
     for side in (1, -1):
         world.append(
@@ -299,13 +304,16 @@ class SceneHandles:
 
         models = range(len(CAR_MODELS))
         self.n_slots = len(config.course.car_x_m)
-        self.car_mocap = np.array([[model.body_mocapid[body(f"car{s}_{m}")] for m in models] for s in range(self.n_slots)])
+        self.car_mocap = np.array([[model.body_mocapid[body(f"car{s}_{m}")] for m in models]
+                                   for s in range(self.n_slots)])
         parts = ("paint", "glass", "dark", "lights")
-        self.car_visual_geoms = [[np.array([gid(f"car{s}_{m}_{p}") for p in parts]) for m in models] for s in range(self.n_slots)]
+        self.car_visual_geoms = [[np.array([gid(f"car{s}_{m}_{p}") for p in parts]) for m in models]
+                                 for s in range(self.n_slots)]
         self.car_solid_geoms = [[np.array([gid(f"car{s}_{m}_body"), gid(f"car{s}_{m}_cabin")]) for m in models]
                                 for s in range(self.n_slots)]
         self.car_paint_geoms = [[gid(f"car{s}_{m}_paint") for m in models] for s in range(self.n_slots)]
-        self.plan_facades = [[gid(f"plan{v}_facade{f}") for f in range(len(FACADE_STYLES))] for v in range(N_SCENERY_VARIANTS)]
+        self.plan_facades = [[gid(f"plan{v}_facade{f}") for f in range(len(FACADE_STYLES))]
+                             for v in range(N_SCENERY_VARIANTS)]
         self.plan_geoms = [
             np.array(self.plan_facades[v] + [gid(f"plan{v}_{p}") for p in ("roofs", "crowns", "trunks")])
             for v in range(N_SCENERY_VARIANTS)

@@ -9,7 +9,7 @@ callable that maps a batch of images (B, H, W, 3) uint8 to depth maps (B, 9, 16)
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -37,6 +37,13 @@ def depth_key(depth: str) -> str:
     return "depth_estimate" if depth == "estimated" else "depth"
 
 
+def _shape_of(space: gym.Space, key: str) -> tuple[int, ...]:
+    """The shape of the Box `space[key]` of a Dict space."""
+    box = cast(gym.spaces.Dict, space).spaces[key]
+    assert box.shape is not None  # a Box's
+    return box.shape
+
+
 class DepthEstimate(gym.ObservationWrapper):
     """Adds `depth_estimate` float32 (rows, cols) in metres, from `estimator(images[None])[0]`."""
 
@@ -46,7 +53,13 @@ class DepthEstimate(gym.ObservationWrapper):
         if not isinstance(base, gym.spaces.Dict) or "depth" not in base.spaces or "image" not in base.spaces:
             raise ValueError("DepthEstimate wraps a street-course env whose observation has 'image' and 'depth'")
         depth_space = base.spaces["depth"]
-        self.max_depth_m = float(depth_space.high.max()) if max_depth_m is None else float(max_depth_m)
+        if max_depth_m is None:
+            if not isinstance(depth_space, gym.spaces.Box):
+                raise ValueError("DepthEstimate reads the depth range from the env's 'depth' Box space; this env's "
+                                 f"is {depth_space}: pass max_depth_m")
+            self.max_depth_m = float(depth_space.high.max())
+        else:
+            self.max_depth_m = float(max_depth_m)
         self.estimator = estimator
         self.observation_space = gym.spaces.Dict(
             {**base.spaces, "depth_estimate": gym.spaces.Box(0.0, self.max_depth_m, depth_space.shape, np.float32)}
@@ -54,7 +67,7 @@ class DepthEstimate(gym.ObservationWrapper):
 
     def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         estimate = np.asarray(self.estimator(observation["image"][None]), np.float32)
-        expected = (1, *self.observation_space.spaces["depth_estimate"].shape)
+        expected = (1, *_shape_of(self.observation_space, "depth_estimate"))
         if estimate.shape != expected:
             raise ValueError(f"depth estimator returned shape {estimate.shape}, expected {expected}")
         return {**observation, "depth_estimate": np.clip(estimate[0], 0.0, self.max_depth_m)}
@@ -78,7 +91,7 @@ class VectorDepthEstimate(gym.vector.VectorObservationWrapper):
 
     def observations(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         estimate = np.asarray(self.estimator(observations["image"]), np.float32)
-        expected = (self.num_envs, *self.single_observation_space.spaces["depth_estimate"].shape)
+        expected = (self.num_envs, *_shape_of(self.single_observation_space, "depth_estimate"))
         if estimate.shape != expected:
             raise ValueError(f"depth estimator returned shape {estimate.shape}, expected {expected}")
         return {**observations, "depth_estimate": np.clip(estimate, 0.0, self.max_depth_m)}

@@ -12,6 +12,7 @@ import resource
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -37,7 +38,8 @@ class BenchmarkConfig:
     def __post_init__(self) -> None:
         for name in ("steps", "resets", "plans", "predictor_steps"):
             if getattr(self, name) < 1:
-                raise ValueError(f"benchmark {name} must be >= 1 (e.g. --{name.replace('_', '-')} 100), got {getattr(self, name)}")
+                raise ValueError(f"benchmark {name} must be >= 1 (e.g. --{name.replace('_', '-')} 100), "
+                                 f"got {getattr(self, name)}")
 
 
 def _rss_mb() -> float:
@@ -121,7 +123,7 @@ def run_planner_benchmark(config: BenchmarkConfig, plans: int = 200) -> dict:
 
     env = StreetCourseEnv()
     planner = AStarPlanner(env.config)
-    maps = []
+    maps: list[dict[str, np.ndarray]] = []
     seed = config.seed
     while len(maps) < plans:
         obs, _ = env.reset(seed=seed)
@@ -141,7 +143,8 @@ def run_planner_benchmark(config: BenchmarkConfig, plans: int = 200) -> dict:
         plan = planner.procedure_a(obs)
         times.append(time.perf_counter() - start)
         statuses.append(plan.status)
-    return {"astar_plan_ms_median": float(np.median(times) * 1e3), "astar_plan_ms_p95": float(np.percentile(times, 95) * 1e3),
+    return {"astar_plan_ms_median": float(np.median(times) * 1e3),
+            "astar_plan_ms_p95": float(np.percentile(times, 95) * 1e3),
             "astar_plans": len(times), "astar_found_path_fraction": statuses.count("path") / len(statuses)}
 
 
@@ -154,7 +157,7 @@ def run_depth_net_benchmark(batch: int = 8, repeats: int = 30) -> dict | None:
     except ImportError:
         return None
     images = np.random.default_rng(0).integers(0, 255, (batch, 144, 256, 3), dtype=np.uint8)
-    out = {}
+    out: dict[str, Any] = {}
     for precision in ("bf16", "fp32"):
         estimator = DepthEstimator(precision=precision, threads=1)
         if precision == "bf16" and not estimator.use_bf16:
@@ -185,13 +188,14 @@ def run_training_benchmark(depth: str = "true", steps: int = 6000, envs: int = 2
             "updates": summary["updates"], "envs": envs}
 
 
-def run_evaluation_benchmark(system: str = "hybrid-expert", episodes: int = 20, workers: int = 2, seed: int = 10_000) -> dict:
+def run_evaluation_benchmark(system: str = "hybrid-expert", episodes: int = 20, workers: int = 2,
+                             seed: int = 10_000) -> dict:
     """Wall-clock of `monoavoid evaluate` for `episodes` episodes, projected to 1000 (both cores)."""
     from monoavoid.system.evaluation import EvaluateConfig, evaluate
     from monoavoid.system.systems import SystemConfig
 
-    summary = evaluate(EvaluateConfig(system=SystemConfig(system=system, depth="estimated"), episodes=episodes, seed=seed,
-                                      workers=workers))
+    summary = evaluate(EvaluateConfig(system=SystemConfig(system=system, depth="estimated"), episodes=episodes,
+                                      seed=seed, workers=workers))
     return {"system": system, "episodes": episodes, "workers": workers, "wall_s": summary["wall_clock_s"],
             "projected_min_per_1000_episodes": summary["wall_clock_s"] * 1000 / episodes / 60}
 

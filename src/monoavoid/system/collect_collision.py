@@ -101,7 +101,8 @@ def _collect_shard(index: int) -> tuple[int, int, int]:
     out = Path(config.out_dir)
     tmp = out / (shard_name(index) + ".tmp")
     with open(tmp, "wb") as handle:
-        np.savez(handle, **arrays)
+        # numpy's stub: mypy cannot tell that **arrays never fills savez's allow_pickle: bool
+        np.savez(handle, **arrays)  # type: ignore[arg-type]
     os.replace(tmp, out / shard_name(index))
     return index, len(arrays["actions"]), int(arrays["collided"].sum())
 
@@ -118,13 +119,14 @@ def _resolved(config: CollectCollisionConfig) -> dict:
 
 def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
     path = out / MANIFEST
-    wanted = {"version": FORMAT_VERSION, "config": _resolved(config)}
+    wanted: dict[str, Any] = {"version": FORMAT_VERSION, "config": _resolved(config)}
     if path.exists():
         previous = json.loads(path.read_text())
         for key in ("pilot", "seed", "depth", "episodes_per_shard", "policy_weights", "depth_weights"):
             if previous.get("config", {}).get(key) != wanted["config"][key]:
                 raise ValueError(f"{out} was collected with {key}={previous.get('config', {}).get(key)!r}, not "
-                                 f"{wanted['config'][key]!r}; resume with the same settings or collect into a new folder")
+                                 f"{wanted['config'][key]!r}; resume with the same settings or collect into a new "
+                                 "folder")
     tmp = path.with_name(MANIFEST + ".tmp")
     tmp.write_text(json.dumps(wanted, indent=2))
     os.replace(tmp, path)

@@ -1,6 +1,6 @@
 """`monoavoid evaluate`: fly a system on N paired courses (episode i uses course seed S + i), in parallel worker
 processes, one CSV row per episode (appended and fsynced as episodes finish, so a rerun with the same --csv
-resumes), a JSON summary with the DESIGN.md contract fields, and a Markdown table.
+resumes), a JSON summary with the contract fields of docs/DESIGN.md, and a Markdown table.
 
 A worker that raises mid-episode is reported with the seed and the episode is rerun once; if it fails again
 the episode is counted as outcome "error": the summary never drops an episode.
@@ -89,7 +89,7 @@ def _worker(config: SystemConfig, tasks: mp.Queue, results: mp.Queue) -> None:
         _maybe_crash_for_test(seed)
         try:
             results.put(fly_episode(env, pilot, seed))
-        except Exception:  # noqa: BLE001 - report any failure with its seed; the parent reruns it once
+        except Exception:  # report any failure with its seed; the parent reruns it once
             results.put({"seed": seed, "outcome": "error", "error": traceback.format_exc(limit=3)})
             env.close()
             env, pilot = make_system(config)
@@ -157,9 +157,11 @@ def markdown_table(summary: dict) -> str:
 
     length = summary["episode_length_mean"]
     length_text = "-" if length is None else f"{length:.1f} +- {summary['episode_length_se'] or 0:.1f}"
-    header = "| system | episodes | completion | collision | contingency collision | OOB | timeout | activated | length |"
-    line = (f"| {summary['system']} | {summary['episodes']} | {pct(summary['completion_rate'])} | {pct(summary['collision_rate'])} | "
-            f"{pct(summary['contingency_collision_rate'])} | {pct(summary['out_of_bounds_rate'])} | {pct(summary['timeout_rate'])} | "
+    header = ("| system | episodes | completion | collision | contingency collision | OOB | timeout | activated "
+              "| length |")
+    line = (f"| {summary['system']} | {summary['episodes']} | {pct(summary['completion_rate'])} | "
+            f"{pct(summary['collision_rate'])} | {pct(summary['contingency_collision_rate'])} | "
+            f"{pct(summary['out_of_bounds_rate'])} | {pct(summary['timeout_rate'])} | "
             f"{pct(summary['contingency_activation_rate'])} | {length_text} |")
     return "\n".join([header, "|" + "---|" * 9, line])
 
@@ -168,7 +170,8 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
              progress: Callable[[int, int], None] | None = None) -> dict:
     """Fly all episodes (resuming from the CSV), write CSV + JSON, return the summary."""
     seeds = [config.seed + i for i in range(config.episodes)]
-    csv_path = Path(config.csv_path) if config.csv_path else (Path(json_path).with_suffix(".csv") if json_path else None)
+    csv_path = (Path(config.csv_path) if config.csv_path
+                else (Path(json_path).with_suffix(".csv") if json_path else None))
     done = _read_rows(csv_path, set(seeds)) if csv_path else {}
     todo = [s for s in seeds if s not in done]
     start = time.perf_counter()
@@ -185,10 +188,10 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
                     if s in done:
                         w.writerow({k: done[s].get(k, "") for k in FIELDS})
             os.replace(tmp, csv_path)
-            handle = open(csv_path, "a", newline="")
+            handle = open(csv_path, "a", newline="")  # noqa: SIM115 - closed in the finally below
             writer = csv.DictWriter(handle, FIELDS)
         else:
-            handle = open(csv_path, "w", newline="")
+            handle = open(csv_path, "w", newline="")  # noqa: SIM115 - closed in the finally below
             writer = csv.DictWriter(handle, FIELDS)
             writer.writeheader()
     finished = dict(done)
@@ -238,6 +241,7 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
                 row = {k: row.get(k, "") for k in FIELDS}
                 finished[seed] = row
                 if writer is not None:
+                    assert handle is not None  # opened with the writer
                     writer.writerow(row)
                     handle.flush()
                     os.fsync(handle.fileno())

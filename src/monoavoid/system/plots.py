@@ -8,7 +8,8 @@ from pathlib import Path
 from monoavoid.figures import pyplot, save_figure
 from monoavoid.sim.config import CourseConfig
 
-OUTCOME_COLOURS = {"completed": "tab:green", "collision": "tab:red", "out_of_bounds": "tab:orange", "timeout": "tab:purple"}
+OUTCOME_COLOURS = {"completed": "tab:green", "collision": "tab:red", "out_of_bounds": "tab:orange",
+                   "timeout": "tab:purple"}
 
 
 def plot_controlled_episodes(episodes: Sequence[dict], course: CourseConfig, path: str | Path, title: str = "") -> Path:
@@ -18,7 +19,7 @@ def plot_controlled_episodes(episodes: Sequence[dict], course: CourseConfig, pat
     from matplotlib.patches import Polygon
 
     fig, axes = plt.subplots(len(episodes), 1, figsize=(11, 2.3 * len(episodes)), squeeze=False)
-    for ax, episode in zip(axes[:, 0], episodes):
+    for ax, episode in zip(axes[:, 0], episodes, strict=True):
         half = course.track_half_width_m
         ax.axhspan(-course.road_half_width_m, course.road_half_width_m, color="0.9", zorder=0)
         for y in (-half, half):
@@ -44,7 +45,8 @@ def plot_controlled_episodes(episodes: Sequence[dict], course: CourseConfig, pat
         ax.set_ylabel("y (m)")
         ax.set_title(f"course seed {episode['seed']}: {episode['outcome']} in {episode['steps']} steps, "
                      f"{episode['activations']} activations", fontsize=9)
-    axes[-1, 0].set_xlabel("x down the street (m)   cyan: nominal pilot, orange: contingency, red: A* squares and paths")
+    axes[-1, 0].set_xlabel("x down the street (m)   cyan: nominal pilot, orange: contingency, "
+                           "red: A* squares and paths")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path, dpi=100)

@@ -60,57 +60,71 @@ def write_report(results: dict, path: Path) -> Path:
         d = results["depth"]
         lines += ["## Table 2: depth CNN", "", "| | MAE | MSE | RMSLE | Huber |", "|---|---|---|---|---|",
                   "| paper | 0.147 | 0.043 | 0.102 | 0.022 |",
-                  "| ours | " + " | ".join(f"{d[k]:.4f} +- {d.get(k + '_se', 0):.4f}" for k in ("mae", "mse", "rmsle", "huber")) + " |",
-                  "", f"{d['config']['frames']} frames from {d['courses']} fresh courses (seeds {d['config']['seed']}+); "
-                  f"in metres: MAE {d.get('mae_m', float('nan')):.2f} m, delta<1.25 {100 * d.get('delta_1.25', float('nan')):.1f} %.",
+                  "| ours | " + " | ".join(f"{d[k]:.4f} +- {d.get(k + '_se', 0):.4f}"
+                                           for k in ("mae", "mse", "rmsle", "huber")) + " |",
+                  "",
+                  f"{d['config']['frames']} frames from {d['courses']} fresh courses (seeds {d['config']['seed']}+); "
+                  f"in metres: MAE {d.get('mae_m', float('nan')):.2f} m, "
+                  f"delta<1.25 {100 * d.get('delta_1.25', float('nan')):.1f} %.",
                   "", "![depth](depth_figure.png)", ""]
     if "policy" in results:
         lines += ["## Table 3: Rainbow policy alone", "",
-                  "| lambda | depth | episodes | collision | OOB | timeout | completion | length | paper completion | paper length |",
+                  "| lambda | depth | episodes | collision | OOB | timeout | completion | length | paper completion "
+                  "| paper length |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
         for label in ("20 estimated", "30 estimated", "40 estimated", "20 true"):
             s = results["policy"][label]
             lam, depth = label.split()
             ref = paper.TABLE3_POLICY[(lam, depth)]
-            lines.append(f"| {lam} | {depth} | {s['episodes']} | {_pct(s['collision_rate'])} | {_pct(s['out_of_bounds_rate'])} | "
-                         f"{_pct(s['timeout_rate'])} | {_pct(s['completion_rate'])} | {_length(s)} | {_pct(ref[3])} | "
+            lines.append(f"| {lam} | {depth} | {s['episodes']} | {_pct(s['collision_rate'])} | "
+                         f"{_pct(s['out_of_bounds_rate'])} | {_pct(s['timeout_rate'])} | "
+                         f"{_pct(s['completion_rate'])} | {_length(s)} | {_pct(ref[3])} | "
                          f"{ref[4]} +- {ref[5]} |")
         lines += ["", "Training (from the policy sidecars):", ""]
         for label, t in results["policy"].get("training", {}).items():
             lines.append(f"- {label}: {t.get('training_env_steps_run')} env steps, "
                          f"{(t.get('training_wall_clock_s') or 0) / 60:.0f} min, first 80 % greedy completion at "
-                         f"{t.get('first_80_steps')} env steps, shipped policy selected at {t.get('selected_at_env_steps')} "
+                         f"{t.get('first_80_steps')} env steps, shipped policy selected at "
+                         f"{t.get('selected_at_env_steps')} "
                          f"({t.get('machine')})")
         lines += ["", "![learning curve](learning_curve.png)", ""]
     if "collision" in results:
         c = results["collision"]
         columns = [k for k in TABLE5_COLUMNS if k in c]
-        lines += ["## Table 5: collision predictor (paper protocol: 25,000 batches of 24 negative + 8 positive frames)", "",
+        lines += ["## Table 5: collision predictor (paper protocol: 25,000 batches of 24 negative + 8 positive frames)",
+                  "",
                   "| metric | paper | " + " | ".join(TABLE5_COLUMNS[k] for k in columns) + " |",
                   "|---|---|" + "---|" * len(columns)]
         lines.append("| fresh episodes | - | " + " | ".join(str(c[k]["data"]["episodes"]) for k in columns) + " |")
-        for key, ref in paper.TABLE5_COLLISION.items():
-            lines.append(f"| {key} | {ref} | " + " | ".join(f"{c[k][key]:.3f}" for k in columns) + " |")
+        for key, paper_value in paper.TABLE5_COLLISION.items():
+            lines.append(f"| {key} | {paper_value} | " + " | ".join(f"{c[k][key]:.3f}" for k in columns) + " |")
             if key == "f1":  # how far F1 could move with other courses (older caches lack the interval)
                 lines.append("| f1, 95 % over episodes | - | " + " | ".join(
-                    "{:.3f}-{:.3f}".format(*c[k]["interval"]["f1_95"]) if "interval" in c[k] else "-" for k in columns) + " |")
+                    "{:.3f}-{:.3f}".format(*c[k]["interval"]["f1_95"]) if "interval" in c[k] else "-"
+                    for k in columns) + " |")
         lines += ["", "On the natural class balance (every frame of the fresh episodes, threshold 0.5):", "",
-                  "| pilot | frames | positive | precision | recall | F1 | AUROC | AP | false alarms / episode | missed collisions |",
+                  "| pilot | frames | positive | precision | recall | F1 | AUROC | AP | false alarms / episode "
+                  "| missed collisions |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
         for pilot in columns:
             n, a = c[pilot]["natural"], c[pilot]["alarms"]
-            lines.append(f"| {TABLE5_COLUMNS[pilot]} | {n['frames']} | {n['positive_frames']} | {n['precision']:.3f} | {n['recall']:.3f} | "
+            lines.append(f"| {TABLE5_COLUMNS[pilot]} | {n['frames']} | {n['positive_frames']} | "
+                         f"{n['precision']:.3f} | {n['recall']:.3f} | "
                          f"{n['f1']:.3f} | {n['auroc']:.3f} | {n['average_precision']:.3f} | "
-                         f"{a['false_alarms_per_episode']:.2f} | {a['missed_collisions']} of {a['collision_episodes']} |")
+                         f"{a['false_alarms_per_episode']:.2f} | "
+                         f"{a['missed_collisions']} of {a['collision_episodes']} |")
         lines += [""] + [f"![{k}](collision_{k}.png)\n" for k in columns]
     if "systems" in results:
         lines += ["## Table 6: the systems", "", "| | " + " | ".join(results["systems"]) + " |",
                   "|---|" + "---|" * len(results["systems"])]
-        lines.append("| episodes | " + " | ".join(f"{s['episodes']} (paper 1000)" for s in results["systems"].values()) + " |")
+        lines.append("| episodes | " + " | ".join(f"{s['episodes']} (paper 1000)"
+                                                for s in results["systems"].values()) + " |")
         rows = [("collision", "collision_rate", 0), ("contingency collision", "contingency_collision_rate", 1),
-                ("out of bounds", "out_of_bounds_rate", 2), ("timeout", "timeout_rate", 3), ("completion", "completion_rate", 4)]
+                ("out of bounds", "out_of_bounds_rate", 2), ("timeout", "timeout_rate", 3),
+                ("completion", "completion_rate", 4)]
         for title, key, i in rows:
-            ours = " | ".join(f"{_pct(s[key])} (paper {_pct(paper.TABLE6_SYSTEMS[name][i])})" for name, s in results["systems"].items())
+            ours = " | ".join(f"{_pct(s[key])} (paper {_pct(paper.TABLE6_SYSTEMS[name][i])})"
+                              for name, s in results["systems"].items())
             lines.append(f"| {title} | {ours} |")
         lengths = " | ".join(f"{_length(s)} (paper {paper.TABLE6_SYSTEMS[name][5]} +- {paper.TABLE6_SYSTEMS[name][6]})"
                              for name, s in results["systems"].items())
@@ -119,15 +133,17 @@ def write_report(results: dict, path: Path) -> Path:
                                                                     for s in results["systems"].values()) + " |")
         lines.append("| wall-clock | " + " | ".join(f"{s['wall_clock_s'] / 60:.1f} min ({s['workers']} workers)"
                                                   for s in results["systems"].values()) + " |")
-        lines += ["", "Contingency collision rate: collisions among episodes in which the contingency activated at least once.", ""]
+        lines += ["", "Contingency collision rate: collisions among episodes in which the contingency activated at "
+                  "least once.", ""]
     if "sweep" in results:
-        lines += ["## Threshold sweep (hybrid-expert)", "", "| threshold | completion | collision | activated | length |",
-                  "|---|---|---|---|---|"]
+        lines += ["## Threshold sweep (hybrid-expert)", "",
+                  "| threshold | completion | collision | activated | length |", "|---|---|---|---|---|"]
         for t, s in sorted(results["sweep"].items(), key=lambda kv: float(kv[0])):
             lines.append(f"| {t} | {_pct(s['completion_rate'])} | {_pct(s['collision_rate'])} | "
                          f"{_pct(s['contingency_activation_rate'])} | {_length(s)} |")
         lines += ["", "![sweep](threshold_sweep.png)", ""]
-    lines += ["## Wall-clock of this run", "", "Parts found already written (JSON) cost nothing here; each evaluation's own "
+    lines += ["## Wall-clock of this run", "",
+              "Parts found already written (JSON) cost nothing here; each evaluation's own "
               "wall-clock is in its table.", "", "| part | minutes |", "|---|---|"]
     lines += [f"| {k} | {v / 60:.1f} |" for k, v in results["wall_clock_s"].items()]
     atomic_write_text(path, "\n".join(lines) + "\n")

@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from monoavoid.system.evaluation import EvaluateConfig, evaluate
 from monoavoid.system.systems import SystemConfig
@@ -24,10 +25,12 @@ log = logging.getLogger(__name__)
 PARTS = ("depth", "policy", "collision", "systems", "sweep")
 TABLE6 = ("hybrid-astar", "hybrid-expert", "rl", "expert-only")
 WEIGHT_NAMES = ("depth", "policy_l20", "policy_l30", "policy", "policy_true_l20", "collision_rl", "collision_rl_3frame",
-                "collision_rl_4frame", "collision_rl_ensemble", "collision_rl_ema", "collision_rl_paper", "collision_straight")
-COLLISION_RECIPES = {  # how the shipped predictors were made (README, "Collision predictor")
+                "collision_rl_4frame", "collision_rl_ensemble", "collision_rl_ema", "collision_rl_paper",
+                "collision_straight")
+COLLISION_RECIPES: dict[str, dict[str, Any]] = {  # how the shipped predictors were made (docs/safety.md)
     # The hybrids' predictor: single frame, the first 1000 episodes, kept by average precision.
-    "collision_rl": dict(pilot="rl", episodes=1000, batches=6000, eval_every=1000, history=(), select_by="average_precision"),
+    "collision_rl": dict(pilot="rl", episodes=1000, batches=6000, eval_every=1000, history=(),
+                         select_by="average_precision"),
     "collision_rl_3frame": dict(pilot="rl", episodes=2000, batches=8000, eval_every=500, history=(10, 20),
                                 select_by="protocol_f1"),
     # Four frames (now, 0.5 s, 1 s and 2 s before), 3000 episodes.
@@ -37,14 +40,16 @@ COLLISION_RECIPES = {  # how the shipped predictors were made (README, "Collisio
     "collision_rl_ensemble": dict(pilot="rl", episodes=5000, batches=8000, eval_every=500, history=(5, 10, 20),
                                   select_by="protocol_f1", members=6),
     # Six 4-frame members, each kept as the moving average of its weights, 20000 batches, 6000 episodes (the shipped
-    # one drew its validation episodes from the first 5000 only: README, "Collision predictor").
+    # one drew its validation episodes from the first 5000 only: docs/safety.md).
     "collision_rl_ema": dict(pilot="rl", episodes=6000, batches=20000, eval_every=500, history=(5, 10, 20),
                              select_by="protocol_f1", members=6, ema=0.999),
-    "collision_rl_paper": dict(pilot="rl", episodes=2000, batches=8000, eval_every=500, history=(), select_by="protocol_f1"),
+    "collision_rl_paper": dict(pilot="rl", episodes=2000, batches=8000, eval_every=500, history=(),
+                               select_by="protocol_f1"),
     "collision_straight": dict(pilot="straight", episodes=1000, batches=8000, eval_every=1000, history=(),
                                select_by="average_precision"),
 }
-TABLE5 = {"rl": ("rl", "collision_rl"), "rl_3frame": ("rl", "collision_rl_3frame"), "rl_4frame": ("rl", "collision_rl_4frame"),
+TABLE5 = {"rl": ("rl", "collision_rl"), "rl_3frame": ("rl", "collision_rl_3frame"),
+          "rl_4frame": ("rl", "collision_rl_4frame"),
           "rl_ensemble": ("rl", "collision_rl_ensemble"), "rl_ema": ("rl", "collision_rl_ema"),
           "rl_paper": ("rl", "collision_rl_paper"),
           "straight": ("straight", "collision_straight")}
@@ -64,7 +69,7 @@ class ReproduceConfig:
     collision_seed: int = 3_000_000
     collision_episodes: int = 1000
     """Fresh episodes (seeds collision_seed ..) per pilot for Table 5: 1000 hold about 130 RL-pilot collisions, and
-    the F1 interval over episodes spans about 0.02 (450 episodes: about 0.035; README, "Collision predictor")."""
+    the F1 interval over episodes spans about 0.02 (450 episodes: about 0.035; docs/safety.md)."""
     depth_frames: int = 1405
     depth_seed: int = 1_000_000
     workers: int = 2
@@ -99,8 +104,8 @@ def retrain_all(config: ReproduceConfig, progress: Callable[[str], None]) -> dic
     from monoavoid.perception.collection import CollectConfig, collect_depth
     from monoavoid.perception.training import TrainDepthConfig, export_depth_weights, train_depth
     from monoavoid.policy.training import TrainPolicyConfig, export_policy, train_policy
-    from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
     from monoavoid.safety.training import TrainCollisionConfig, export_collision_weights, train_collision
+    from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
 
     runs = Path(config.runs_dir)
     weights = {}
@@ -110,13 +115,15 @@ def retrain_all(config: ReproduceConfig, progress: Callable[[str], None]) -> dic
     weights["depth"] = str(export_depth_weights(runs / "depth", runs / "weights" / "depth.safetensors"))
     progress("retrain: Rainbow, estimated depth, lambda 20 -> 30 -> 40")
     train_policy(TrainPolicyConfig(depth="estimated", penalty_schedule="20:70000,30:30000,40:30000",
-                                   out_dir=str(runs / "policy"), eval_episodes=10, depth_weights=weights["depth"]), progress)
+                                   out_dir=str(runs / "policy"), eval_episodes=10,
+                                   depth_weights=weights["depth"]), progress)
     for stage, name in enumerate(("policy_l20", "policy_l30", "policy")):
         weights[name] = str(export_policy(runs / "policy", stage, runs / "weights" / f"{name}.safetensors"))
     progress("retrain: Rainbow, true depth, lambda 20")
     train_policy(TrainPolicyConfig(depth="true", penalty_schedule="20:50000", out_dir=str(runs / "policy_true"),
                                    eval_episodes=10), progress)
-    weights["policy_true_l20"] = str(export_policy(runs / "policy_true", 0, runs / "weights" / "policy_true_l20.safetensors"))
+    weights["policy_true_l20"] = str(export_policy(runs / "policy_true", 0,
+                                                   runs / "weights" / "policy_true_l20.safetensors"))
     for name, recipe in COLLISION_RECIPES.items():
         recipe = dict(recipe)
         pilot, episodes = recipe.pop("pilot"), recipe.pop("episodes")
@@ -194,7 +201,8 @@ def reproduce(config: ReproduceConfig, progress: Callable[[str], None] = print) 
         results["depth"] = _cached(out / "depth.json", lambda: evaluate_depth(EvalDepthConfig(
             frames=config.depth_frames, seed=config.depth_seed, weights=weights["depth"])))
         if not (out / "depth_figure.png").exists():
-            depth_figure(out / "depth_figure.png", seed=config.depth_seed + 1_000_000, frames=4, weights=weights["depth"])
+            depth_figure(out / "depth_figure.png", seed=config.depth_seed + 1_000_000, frames=4,
+                         weights=weights["depth"])
         results["wall_clock_s"]["depth"] = time.perf_counter() - start
     if "policy" in config.parts:
         start = time.perf_counter()
@@ -221,8 +229,8 @@ def reproduce(config: ReproduceConfig, progress: Callable[[str], None] = print) 
     if "collision" in config.parts:
         start = time.perf_counter()
         from monoavoid.safety.data import load_collision_data
-        from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
         from monoavoid.safety.evaluation import collision_figure, evaluate_collision, load_net
+        from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
 
         results["collision"] = {}
         for column, (pilot, predictor) in TABLE5.items():

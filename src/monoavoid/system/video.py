@@ -35,4 +35,5 @@ def _write_mp4(stack: np.ndarray, path: Path, fps: int) -> None:
     with imageio.get_writer(path, fps=fps, codec="libx264", macro_block_size=16, pixelformat="yuv420p",
                             ffmpeg_log_level="error") as writer:
         for frame in stack:
-            writer.append_data(frame)
+            # imageio types v2's get_writer as returning the v3 base class; the legacy writer has append_data
+            writer.append_data(frame)  # type: ignore[attr-defined]

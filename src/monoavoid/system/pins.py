@@ -28,7 +28,7 @@ def pin_observations(frames_in: int = 1) -> list[dict[str, np.ndarray]]:
     """PIN_STEPS seeded observations: image (144, 256, 3 * frames_in) uint8, depth and depth_estimate (9, 16)
     metres in (0.3, 30), kinematics (16,) around flight magnitudes."""
     rng = np.random.default_rng(PIN_SEED)
-    observations = []
+    observations: list[dict[str, np.ndarray]] = []
     for _ in range(PIN_STEPS):
         depth = rng.uniform(0.3, 30.0, (9, 16)).astype(np.float32)
         observations.append({

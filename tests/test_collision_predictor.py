@@ -188,6 +188,7 @@ def test_training_without_positives_says_what_to_do(tmp_path):
         train_collision(TrainCollisionConfig(data=(str(tmp_path / "empty"),), out_dir=str(tmp_path / "run")))
 
 
+@pytest.mark.slow
 def test_collection_resumes_and_refuses_other_settings(tmp_path):
     from monoavoid.safety.data import load_collision_data
     from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision

@@ -155,6 +155,17 @@ def test_step_before_reset_and_after_end_are_clear_errors():
     try:
         with pytest.raises(RuntimeError, match="reset"):
             env.step(np.zeros(3, np.float32))
+        env.reset(seed=0, options={"car_lateral_m": [0, 3.5, -3.5, 3.5, -3.5, 3.5]})
+        terminated = False
+        for _ in range(200):  # straight at 3 m/s into the first car
+            *_, terminated, truncated, info = env.step(velocity_action(3.0))
+            if terminated or truncated:
+                break
+        assert terminated and info["outcome"] == "collision"
+        with pytest.raises(RuntimeError, match=r"episode has ended \(collision\); call reset\(\)"):
+            env.step(velocity_action(3.0))
+        env.reset(seed=0)  # and a reset starts a new one
+        env.step(velocity_action(3.0))
     finally:
         env.close()
         env.close()  # twice is safe

@@ -510,6 +510,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, RuntimeError) as error:  # WeightsError is a RuntimeError
         print(f"monoavoid {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # Everything written so far is kept (rows fsynced, shards and checkpoints atomic): say how to go on.
+        print(f"monoavoid {args.command}: interrupted; rerun the same command to resume from what was written",
+              file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

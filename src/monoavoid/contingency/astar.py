@@ -24,7 +24,15 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 
-from monoavoid.contingency.base import MAX_STOP_STEPS, STOPPED_MPS, fly_world, hold_still, speed
+from monoavoid.contingency.base import (
+    MAX_STOP_STEPS,
+    STOPPED_MPS,
+    fly_world,
+    hold_still,
+    hover_on_bad_kinematics,
+    kinematics_finite,
+    speed,
+)
 from monoavoid.contingency.geometry import OBSTACLE_RANGE_M, CameraGeometry, middle_row_depth
 from monoavoid.sim.actions import velocity_action
 from monoavoid.sim.config import EnvConfig
@@ -48,7 +56,11 @@ class Square:
         """Whether points (N, 2) lie inside the square grown by `inflate_m` (distance to a convex polygon)."""
         a = self.corners
         b = np.roll(a, -1, axis=0)
-        inside = np.ones(len(points), bool)
+        # A square of no area (an obstacle read at 0 m, e.g. a non-finite depth cell: a point at the drone) contains
+        # nothing; grown by `inflate_m` it blocks the disc round that point. (Every cross product of a point-square
+        # is 0, which would otherwise put every point inside it.)
+        area2 = float(np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]))
+        inside = np.full(len(points), area2 != 0.0)
         for p0, p1 in zip(a, b, strict=True):
             edge = p1 - p0
             cross = edge[0] * (points[:, 1] - p0[1]) - edge[1] * (points[:, 0] - p0[0])
@@ -58,7 +70,11 @@ class Square:
         dist = np.full(len(points), np.inf)
         for p0, p1 in zip(a, b, strict=True):
             edge = p1 - p0
-            t = np.clip(((points - p0) @ edge) / (edge @ edge), 0, 1)
+            length2 = float(edge @ edge)
+            if length2 == 0.0:  # a degenerate edge: the distance to its point
+                dist = np.minimum(dist, np.linalg.norm(points - p0, axis=1))
+                continue
+            t = np.clip(((points - p0) @ edge) / length2, 0, 1)
             dist = np.minimum(dist, np.linalg.norm(points - (p0 + t[:, None] * edge), axis=1))
         return inside | (dist < inflate_m)
 
@@ -266,6 +282,12 @@ class AStarPlanner:
             self.stage = Stage.ROTATE
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        if not kinematics_finite(obs):
+            # Stop and hover; the stage carries on from the next good step. Dead-reckon x only from a finite v_x
+            # (one NaN would poison x for the rest of the activation).
+            if math.isfinite(float(obs["kinematics"][1])):
+                self._advance(obs)
+            return hover_on_bad_kinematics(self, obs)
         self.steps += 1
         self._advance(obs)
         kin = obs["kinematics"]

@@ -3,10 +3,14 @@
 An option: `start(obs)` when it takes over, `act(obs) -> action` each step, `finished` once it hands back.
 Actions are the velocity env's normalised commands (`velocity_action`). Position along the street is not
 in the observation (only p_y is), so options dead-reckon x from v_x at 10 Hz.
+
+Fail safe: on a step whose kinematics vector has a non-finite entry an option stops and hovers
+(`velocity_action(0, 0, 0)`) and logs a warning, rather than raise mid-flight (`velocity_action` refuses NaN).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import Protocol, runtime_checkable
 
@@ -16,6 +20,8 @@ from monoavoid.sim.actions import velocity_action
 
 STOPPED_MPS = 0.15
 MAX_STOP_STEPS = 30
+
+log = logging.getLogger(__name__)
 
 
 @runtime_checkable
@@ -39,6 +45,20 @@ def world_to_body(vx: float, vy: float, yaw: float) -> tuple[float, float]:
 
 def hold_still() -> np.ndarray:
     return velocity_action(0.0, 0.0, 0.0)
+
+
+def kinematics_finite(obs: dict[str, np.ndarray]) -> bool:
+    """Whether every entry of the observation's kinematics vector is finite."""
+    return bool(np.all(np.isfinite(np.asarray(obs["kinematics"], np.float64))))
+
+
+def hover_on_bad_kinematics(option: object, obs: dict[str, np.ndarray]) -> np.ndarray:
+    """The stop-and-hover command for a step with non-finite kinematics, with a warning naming the option and the
+    entries (one per step: a persistent fault is visible in the log, a one-step glitch costs one line)."""
+    kin = np.asarray(obs["kinematics"], np.float64)
+    bad = np.flatnonzero(~np.isfinite(kin)).tolist()
+    log.warning("%s: non-finite kinematics (entries %s); stop and hover this step", type(option).__name__, bad)
+    return hold_still()
 
 
 def fly_world(vx: float, vy: float, yaw: float, yaw_rate: float = 0.0, limit_mps: float = 2.5) -> np.ndarray:

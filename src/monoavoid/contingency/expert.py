@@ -18,7 +18,15 @@ import enum
 
 import numpy as np
 
-from monoavoid.contingency.base import MAX_STOP_STEPS, STOPPED_MPS, fly_world, hold_still, speed
+from monoavoid.contingency.base import (
+    MAX_STOP_STEPS,
+    STOPPED_MPS,
+    fly_world,
+    hold_still,
+    hover_on_bad_kinematics,
+    kinematics_finite,
+    speed,
+)
 from monoavoid.contingency.geometry import OBSTACLE_RANGE_M, CameraGeometry, corridor_blocked, middle_row_depth
 from monoavoid.sim.config import EnvConfig
 
@@ -74,6 +82,8 @@ class PaperExpert:
         return self.side * float(obs["kinematics"][0]) >= self.target_abs_y
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        if not kinematics_finite(obs):
+            return hover_on_bad_kinematics(self, obs)  # the phase carries on from the next good step
         self.steps += 1
         yaw = float(obs["kinematics"][9])
         y = float(obs["kinematics"][0])

@@ -17,9 +17,18 @@ from monoavoid.sim.pilots import MIDDLE_ROWS
 OBSTACLE_RANGE_M = 10.0  # the appendix's "closer than 10 meters"
 
 
+def finite_depth(depth: np.ndarray) -> np.ndarray:
+    """`depth` as float64 with every non-finite cell (NaN, +-inf) read as an obstacle at 0 m, never as free space.
+
+    Fail safe for a depth key the caller picked (the DepthEstimate wrapper already zeroes them): NaN compares
+    False with every range, so unguarded it read as "nothing near"."""
+    d = np.asarray(depth, np.float64)
+    return np.where(np.isfinite(d), d, 0.0)
+
+
 def middle_row_depth(depth: np.ndarray) -> np.ndarray:
-    """Minimum over the middle three rows, (cols,) metres."""
-    return np.asarray(depth, np.float64)[MIDDLE_ROWS].min(axis=0)
+    """Minimum over the middle three rows, (cols,) metres; non-finite cells count as 0 m (`finite_depth`)."""
+    return finite_depth(np.asarray(depth)[MIDDLE_ROWS]).min(axis=0)
 
 
 @dataclass(frozen=True)

@@ -23,13 +23,19 @@ def shard_name(index: int) -> str:
     return f"shard_{index:05d}.npz"
 
 
-def shard_ok(path: Path) -> bool:
+def shard_ok(path: Path, episodes: int | None = None) -> bool:
+    """Whether `path` is a whole, readable shard (of exactly `episodes` episodes, when given): a corrupt or
+    truncated file (a kill mid-write, a bad disk) or a shard of an earlier, shorter collection is not."""
+    import zipfile
+
     if not path.exists():
         return False
     try:
         with np.load(path) as shard:
-            return "features" in shard and len(shard["features"]) > 0
-    except (OSError, ValueError, EOFError):
+            if "features" not in shard or "outcome" not in shard or not len(shard["features"]):
+                return False
+            return episodes is None or len(shard["outcome"]) == episodes
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
         return False
 
 
@@ -64,6 +70,9 @@ def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS) -> Coll
             raise FileNotFoundError(f"no collision shards in {folder}; make them with "
                                     f"`monoavoid collect-collision --pilot rl|straight --out {folder}`")
         for file in files:
+            if not shard_ok(file):
+                raise ValueError(f"collision shard {file} is corrupt or truncated; rerun the `monoavoid "
+                                 f"collect-collision ... --out {folder}` that made it (it re-collects that shard)")
             with np.load(file) as shard:
                 for key in parts:
                     parts[key].append(shard[key])

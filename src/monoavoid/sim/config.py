@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,6 +24,22 @@ class ActionMode(str, enum.Enum):
 def _require(condition: bool, name: str, message: str) -> None:
     if not condition:
         raise ValueError(f"{name}: {message}")
+
+
+def _require_finite(config: object) -> None:
+    """Every number (and every entry of a sequence of numbers) among the dataclass's own fields is finite.
+
+    Runs first in each `__post_init__`, so a NaN or infinity is named as such rather than slipping past a range
+    check (NaN compares False, inf passes `> 0`): inf course lengths built scenes forever, NaN cars, altitudes,
+    control periods and camera poses gave NaN observations."""
+    for f in dataclasses.fields(config):  # type: ignore[arg-type]
+        value = getattr(config, f.name)
+        if isinstance(value, numbers.Real) and not isinstance(value, bool):
+            _require(math.isfinite(value), f.name, f"must be finite, got {value}")
+        elif isinstance(value, (tuple, list)):
+            for i, entry in enumerate(value):
+                if isinstance(entry, numbers.Real) and not isinstance(entry, bool):
+                    _require(math.isfinite(entry), f.name, f"must be finite, got {entry} (entry {i})")
 
 
 @dataclass(frozen=True)
@@ -45,6 +62,8 @@ class CourseConfig:
     """Height the drone holds (about half a car's height)."""
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "car_x_m", tuple(float(x) for x in self.car_x_m))
+        _require_finite(self)
         _require(self.length_m > 0, "length_m", f"must be positive, got {self.length_m}")
         _require(
             self.track_half_width_m > 0,
@@ -61,8 +80,12 @@ class CourseConfig:
             "car_lateral_range_m",
             f"must lie in [0, track_half_width_m], got {self.car_lateral_range_m}",
         )
+        _require(
+            0 <= self.car_yaw_jitter_deg < 90,
+            "car_yaw_jitter_deg",
+            f"must lie in [0, 90), got {self.car_yaw_jitter_deg}",
+        )
         _require(self.altitude_m > 0.3, "altitude_m", f"must be > 0.3 (drone radius), got {self.altitude_m}")
-        object.__setattr__(self, "car_x_m", tuple(float(x) for x in self.car_x_m))
         _require(len(self.car_x_m) <= 12, "car_x_m", f"at most 12 cars are modelled, got {len(self.car_x_m)}")
 
 
@@ -92,12 +115,14 @@ class DroneConfig:
     max_tilt_deg: float = 35.0
 
     def __post_init__(self) -> None:
+        _require_finite(self)
         for name in (
             "mass_kg",
             "arm_m",
             "collision_radius_m",
             "max_thrust_per_rotor_n",
             "motor_time_constant_s",
+            "yaw_torque_per_thrust_m",  # zero: no yaw authority (the rotor mixer is singular)
             "velocity_gain",
             "max_horizontal_accel_mps2",
             "attitude_gain",
@@ -136,6 +161,7 @@ class CameraConfig:
     """Camera position ahead of the drone's centre."""
 
     def __post_init__(self) -> None:
+        _require_finite(self)
         _require(self.width_px > 0, "width_px", f"must be positive, got {self.width_px}")
         _require(self.height_px > 0, "height_px", f"must be positive, got {self.height_px}")
         _require(self.depth_block_px > 0, "depth_block_px", f"must be positive, got {self.depth_block_px}")
@@ -149,6 +175,7 @@ class CameraConfig:
         _require(0 < self.horizontal_fov_deg < 170, "horizontal_fov_deg",
                  f"must lie in (0, 170), got {self.horizontal_fov_deg}")
         _require(self.max_depth_m > 0, "max_depth_m", f"must be positive, got {self.max_depth_m}")
+        _require(-90 < self.pitch_up_deg < 90, "pitch_up_deg", f"must lie in (-90, 90), got {self.pitch_up_deg}")
 
     @property
     def depth_shape(self) -> tuple[int, int]:
@@ -194,6 +221,7 @@ class EnvConfig:
             choices = ", ".join(repr(m.value) for m in ActionMode)
             raise ValueError(f"action_mode: unknown mode {self.action_mode!r}; choose one of {choices}") from None
         object.__setattr__(self, "action_mode", mode)
+        _require_finite(self)
         _require(self.control_dt_s > 0, "control_dt_s", f"must be positive, got {self.control_dt_s}")
         _require(self.physics_substeps >= 1, "physics_substeps", f"must be >= 1, got {self.physics_substeps}")
         _require(self.collision_penalty >= 0, "collision_penalty", f"must be >= 0, got {self.collision_penalty}")

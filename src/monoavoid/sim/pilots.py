@@ -7,6 +7,8 @@ The episode loop (`sim.rollout`) and the hybrid switch know only this protocol.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from monoavoid.sim.actions import velocity_action
@@ -14,6 +16,8 @@ from monoavoid.sim.config import EnvConfig
 from monoavoid.sim.rollout import Pilot
 
 MIDDLE_ROWS = slice(3, 6)  # the paper's "middle three rows" of the 9x16 depth map
+
+log = logging.getLogger(__name__)
 
 
 class StraightPilot:
@@ -101,9 +105,17 @@ class DepthDodgePilot:
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         kin = obs["kinematics"]
+        depth = np.asarray(obs[self.depth_key])[MIDDLE_ROWS].min(axis=0)  # (cols,)
+        if not (np.all(np.isfinite(kin)) and np.all(np.isfinite(depth))):
+            # Fail safe: a non-finite depth cell is an obstacle at 0 m (at the drone: stop), never free space, and
+            # non-finite kinematics cannot be steered on; hover this step and remember nothing from it.
+            if np.isfinite(kin[1]):
+                self.x_m += float(kin[1]) * self.config.control_dt_s
+            log.warning("DepthDodgePilot: non-finite %s; stop and hover this step",
+                        "kinematics" if not np.all(np.isfinite(kin)) else "depth")
+            return velocity_action(0.0, 0.0, 0.0)
         y, vx = float(kin[0]), float(kin[1])
         self.x_m += vx * self.config.control_dt_s
-        depth = np.asarray(obs[self.depth_key])[MIDDLE_ROWS].min(axis=0)  # (cols,)
         near = depth < self.lookahead_m
         if near.any():
             # Planar depth d along the optical axis; a point at bearing b lies d*tan(b) to the left.

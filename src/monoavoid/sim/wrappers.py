@@ -4,10 +4,14 @@
 `monoavoid/StreetCourse-v0` uses. `DepthEstimate` adds `depth_estimate` (9, 16, metres) from any estimator
 callable that maps a batch of images (B, H, W, 3) uint8 to depth maps (B, 9, 16): the depth CNN
 (perception) plugs in here; the sim package itself imports no torch.
+
+Fail safe: a non-finite estimate cell (NaN, +-inf) becomes 0.0 m, an obstacle at the drone, never free space;
+the wrappers count them (`nonfinite_cells`) and log a warning (once per episode for `DepthEstimate`).
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from typing import Any, cast
 
@@ -17,6 +21,18 @@ import numpy as np
 from monoavoid.sim.actions import PaperAction, paper_action_to_velocity, velocity_action
 
 DepthEstimator = Callable[[np.ndarray], np.ndarray]
+
+log = logging.getLogger(__name__)
+
+
+def _safe_estimate(estimate: np.ndarray, max_depth_m: float) -> tuple[np.ndarray, int]:
+    """The estimate clipped to [0, max_depth_m] with non-finite cells set to 0.0, and how many there were."""
+    bad = ~np.isfinite(estimate)
+    clipped = np.clip(estimate, 0.0, max_depth_m)
+    count = int(np.count_nonzero(bad))
+    if count:
+        clipped[bad] = 0.0
+    return clipped, count
 
 
 class PaperActions(gym.ActionWrapper):
@@ -64,13 +80,31 @@ class DepthEstimate(gym.ObservationWrapper):
         self.observation_space = gym.spaces.Dict(
             {**base.spaces, "depth_estimate": gym.spaces.Box(0.0, self.max_depth_m, depth_space.shape, np.float32)}
         )
+        self.nonfinite_cells = 0
+        """Non-finite estimate cells this episode (each read as 0.0 m)."""
+        self.total_nonfinite_cells = 0
+        """... since the wrapper was made."""
+        self._warned = False
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        self.nonfinite_cells = 0
+        self._warned = False
+        return super().reset(seed=seed, options=options)
 
     def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         estimate = np.asarray(self.estimator(observation["image"][None]), np.float32)
         expected = (1, *_shape_of(self.observation_space, "depth_estimate"))
         if estimate.shape != expected:
             raise ValueError(f"depth estimator returned shape {estimate.shape}, expected {expected}")
-        return {**observation, "depth_estimate": np.clip(estimate[0], 0.0, self.max_depth_m)}
+        depth, bad = _safe_estimate(estimate[0], self.max_depth_m)
+        if bad:
+            self.nonfinite_cells += bad
+            self.total_nonfinite_cells += bad
+            if not self._warned:
+                self._warned = True
+                log.warning("depth estimator returned %d non-finite cells; read as obstacles at 0 m (further ones "
+                            "this episode are counted in nonfinite_cells)", bad)
+        return {**observation, "depth_estimate": depth}
 
 
 class VectorDepthEstimate(gym.vector.VectorObservationWrapper):
@@ -88,10 +122,18 @@ class VectorDepthEstimate(gym.vector.VectorObservationWrapper):
             {**single.spaces, "depth_estimate": gym.spaces.Box(0.0, self.max_depth_m, depth_space.shape, np.float32)}
         )
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, env.num_envs)
+        self.nonfinite_cells = 0
+        """Non-finite estimate cells since the wrapper was made, over all envs (each read as 0.0 m)."""
 
     def observations(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         estimate = np.asarray(self.estimator(observations["image"]), np.float32)
         expected = (self.num_envs, *_shape_of(self.single_observation_space, "depth_estimate"))
         if estimate.shape != expected:
             raise ValueError(f"depth estimator returned shape {estimate.shape}, expected {expected}")
-        return {**observations, "depth_estimate": np.clip(estimate, 0.0, self.max_depth_m)}
+        depth, bad = _safe_estimate(estimate, self.max_depth_m)
+        if bad:
+            if not self.nonfinite_cells:  # once per wrapper: its envs reset on their own
+                log.warning("depth estimator returned %d non-finite cells; read as obstacles at 0 m (further ones "
+                            "are counted in nonfinite_cells)", bad)
+            self.nonfinite_cells += bad
+        return {**observations, "depth_estimate": depth}

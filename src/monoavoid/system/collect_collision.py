@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import multiprocessing as mp
 import os
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -26,6 +25,7 @@ from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.sim.rollout import rollout
 from monoavoid.sim.wrappers import depth_key
 from monoavoid.system.systems import DEPTHS, SystemConfig, make_system
+from monoavoid.system.workers import run_tasks
 
 log = logging.getLogger(__name__)
 MANIFEST = "manifest.json"
@@ -79,32 +79,31 @@ def fly_and_record(env: Any, pilot: Any, seed: int, key: str) -> dict[str, np.nd
             "outcome": np.array([row["outcome"]])}
 
 
-_WORKER: dict = {}
-
-
-def _init_worker(config: CollectCollisionConfig) -> None:
-    import torch
-
-    import monoavoid  # noqa: F401 - GL backend
-
-    torch.set_num_threads(1)
+def _build(config: CollectCollisionConfig) -> tuple[Any, Any, CollectCollisionConfig]:
+    """A worker's state (`workers.run_tasks`): the pilot alone and its env, built once."""
     env, pilot = make_system(config.system)
-    _WORKER.update(env=env, pilot=pilot, key=depth_key(config.depth), config=config)
+    return env, pilot, config
 
 
-def _collect_shard(index: int) -> tuple[int, int, int]:
-    config: CollectCollisionConfig = _WORKER["config"]
+def _collect_shard(state: tuple[Any, Any, CollectCollisionConfig], index: int) -> tuple[int, int, int]:
+    """A worker's task: fly shard `index`'s episodes and write the shard atomically."""
+    env, pilot, config = state
     first = config.seed + index * config.episodes_per_shard
     last = min(config.seed + config.episodes, first + config.episodes_per_shard)
-    episodes = [fly_and_record(_WORKER["env"], _WORKER["pilot"], seed, _WORKER["key"]) for seed in range(first, last)]
-    arrays = {key: np.concatenate([e[key] for e in episodes]) for key in episodes[0]}
+    key = depth_key(config.depth)
+    episodes = [fly_and_record(env, pilot, seed, key) for seed in range(first, last)]
+    arrays = {name: np.concatenate([e[name] for e in episodes]) for name in episodes[0]}
     out = Path(config.out_dir)
     tmp = out / (shard_name(index) + ".tmp")
     with open(tmp, "wb") as handle:
-        # numpy's stub: mypy cannot tell that **arrays never fills savez's allow_pickle: bool
-        np.savez(handle, **arrays)  # type: ignore[arg-type]
+        np.savez(handle, **arrays)  # type: ignore[arg-type]  # numpy's stub reads **arrays as allow_pickle
     os.replace(tmp, out / shard_name(index))
     return index, len(arrays["actions"]), int(arrays["collided"].sum())
+
+
+def _episodes_in(config: CollectCollisionConfig, index: int) -> int:
+    first = index * config.episodes_per_shard
+    return min(config.episodes, first + config.episodes_per_shard) - first
 
 
 def _resolved(config: CollectCollisionConfig) -> dict:
@@ -138,17 +137,27 @@ def collect_collision(config: CollectCollisionConfig, progress: Callable[[int, i
     out.mkdir(parents=True, exist_ok=True)
     _check_manifest(out, config)
     shards = -(-config.episodes // config.episodes_per_shard)
-    todo = [i for i in range(shards) if not shard_ok(out / shard_name(i))]
+    # A shard counts as done only if it holds every episode it should: a collection grown from --episodes 15 to
+    # 20 re-flies the short last shard (whose episodes are the same course seeds, so the data are a fresh run's).
+    todo = [i for i in range(shards) if not shard_ok(out / shard_name(i), _episodes_in(config, i))]
     log.info("%d of %d shards to collect in %s", len(todo), shards, out)
     done = shards - len(todo)
-    if todo:
-        workers = min(config.workers, len(todo))
-        context = mp.get_context("spawn")
-        with context.Pool(workers, initializer=_init_worker, initargs=(config,)) as pool:
-            for _ in pool.imap_unordered(_collect_shard, todo):
-                done += 1
-                if progress is not None:
-                    progress(done, shards)
+    failed: list[str] = []
+
+    def shard_done(index: int, result: tuple[int, int, int] | None, error: str | None) -> None:
+        nonlocal done
+        if result is None:
+            failed.append(f"{shard_name(index)}: {(error or '').strip().splitlines()[-1:]}")
+            return
+        done += 1
+        if progress is not None:
+            progress(done, shards)
+
+    make_system(config.system)[0].close()  # loads and checks every weights file once, here
+    run_tasks(_build, (config,), _collect_shard, todo, config.workers, shard_done)
+    if failed:
+        raise RuntimeError(f"{len(failed)} shard(s) failed twice ({'; '.join(failed)}); rerun the same command "
+                           "to collect them (the shards on disk are kept)")
     data = load_collision_data(out)
     return {"episodes": data.episodes, "frames": len(data.labels), "positive_frames": int(data.labels.sum()),
             "collisions": int(data.collided.sum())}

@@ -12,11 +12,8 @@ import csv
 import json
 import logging
 import math
-import multiprocessing as mp
 import os
-import queue
 import time
-import traceback
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -25,6 +22,7 @@ import numpy as np
 
 from monoavoid.sim.rollout import rollout
 from monoavoid.system.systems import SystemConfig, make_system
+from monoavoid.system.workers import run_tasks
 from monoavoid.weights_io import atomic_write_text, git_revision
 
 log = logging.getLogger(__name__)
@@ -45,6 +43,8 @@ class EvaluateConfig:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0 (course seeds are non-negative integers), got {self.seed}")
 
 
 def fly_episode(env, pilot, seed: int) -> dict:
@@ -65,35 +65,11 @@ def _maybe_crash_for_test(seed: int) -> None:
             os._exit(3)
 
 
-def _worker(config: SystemConfig, tasks: mp.Queue, results: mp.Queue) -> None:
-    import torch
-
-    # One thread per worker: W workers with torch's default of one thread per core oversubscribe the cores
-    # (measured: true-depth rl episodes, which load no depth CNN to set it, ran 8x slower with 2 workers).
-    torch.set_num_threads(1)
-    env, pilot = make_system(config)
-    parent = mp.parent_process()
-    while True:
-        # Checked before every episode, not only when the queue is empty: every seed is queued up front, so a
-        # worker whose evaluation was killed would otherwise fly the rest of them as an orphan (measured: two
-        # orphans kept both cores busy for 35 minutes after a 1000-course evaluation was killed).
-        if parent is not None and not parent.is_alive():
-            break
-        try:
-            seed = tasks.get(timeout=5)
-        except queue.Empty:
-            continue
-        if seed is None:
-            break
-        results.put({"started": seed, "pid": os.getpid()})  # so the parent knows what a dead worker was flying
-        _maybe_crash_for_test(seed)
-        try:
-            results.put(fly_episode(env, pilot, seed))
-        except Exception:  # report any failure with its seed; the parent reruns it once
-            results.put({"seed": seed, "outcome": "error", "error": traceback.format_exc(limit=3)})
-            env.close()
-            env, pilot = make_system(config)
-    env.close()
+def _fly(state: tuple, seed: int) -> dict:
+    """A worker's task: one episode on course `seed` with the worker's env and pilot (`workers.run_tasks`)."""
+    _maybe_crash_for_test(seed)
+    env, pilot = state
+    return fly_episode(env, pilot, seed)
 
 
 def _read_rows(path: Path, seeds: set[int]) -> dict[int, dict]:
@@ -166,98 +142,124 @@ def markdown_table(summary: dict) -> str:
     return "\n".join([header, "|" + "---|" * 9, line])
 
 
+def resolved_settings(config: EvaluateConfig) -> dict:
+    """What the rows of a CSV depend on: the system with every weights file spelled out (so that a default and
+    its path compare equal) and the first course seed. A resume with other settings is refused."""
+    from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_POLICY, DEFAULT_PREDICTOR, weights_path
+
+    system = asdict(config.system)
+    system["depth_weights"] = (str(weights_path(config.system.depth_weights or DEFAULT_DEPTH).resolve())
+                               if config.system.depth == "estimated" else None)
+    system["policy_weights"] = (str(weights_path(config.system.policy_weights or DEFAULT_POLICY[config.system.depth])
+                                    .resolve()) if config.system.nominal == "rl" else None)
+    learned = config.system.trigger == "learned" and config.system.system not in ("rl", "straight", "dodge")
+    system["collision_weights"] = (str(weights_path(config.system.collision_weights
+                                                    or DEFAULT_PREDICTOR[config.system.nominal]).resolve())
+                                   if learned else None)
+    return {"system": system, "seed": config.seed}
+
+
+def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> None:
+    """Keep the settings beside the CSV (`NAME.csv.settings.json`); refuse to resume rows flown otherwise."""
+    path = csv_path.with_name(csv_path.name + ".settings.json")
+    wanted = resolved_settings(config)
+    if resuming:
+        if not path.exists():
+            raise ValueError(f"{csv_path} holds rows but no {path.name}, so what flew them is unknown; "
+                             "evaluate into a new --csv (or delete this one)")
+        saved = json.loads(path.read_text())
+        changed = [f"system.{k}" for k in sorted(wanted["system"]) if saved["system"].get(k) != wanted["system"][k]]
+        changed += ["seed"] if saved.get("seed") != wanted["seed"] else []
+        if changed:
+            raise ValueError(f"{csv_path} was flown with other settings ({', '.join(changed)}: "
+                             f"{', '.join(f'{saved_value(saved, k)!r}' for k in changed)}); resume with the same "
+                             "settings or evaluate into a new --csv")
+    atomic_write_text(path, json.dumps(wanted, indent=2))
+
+
+def saved_value(saved: dict, key: str) -> object:
+    section, _, name = key.partition(".")
+    return saved[section].get(name) if name else saved.get(section)
+
+
+def json_text(value: dict) -> str:
+    """Strict JSON: NaN and infinities become null (Python's json writes bare NaN, which is not JSON)."""
+    def clean(item: object) -> object:
+        if isinstance(item, float) and not math.isfinite(item):
+            return None
+        if isinstance(item, dict):
+            return {k: clean(v) for k, v in item.items()}
+        if isinstance(item, (list, tuple)):
+            return [clean(v) for v in item]
+        return item
+
+    return json.dumps(clean(value), indent=2, allow_nan=False)
+
+
+def _check_output_path(path: Path | None, flag: str) -> None:
+    if path is not None and path.is_dir():
+        raise ValueError(f"{flag} {path} is a directory; give a file path (e.g. {path / 'summary.json'})")
+
+
 def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
              progress: Callable[[int, int], None] | None = None) -> dict:
-    """Fly all episodes (resuming from the CSV), write CSV + JSON, return the summary."""
+    """Fly all episodes (resuming from the CSV), write CSV + JSON, return the summary.
+
+    Settings and weights are checked here, in this process, before any worker starts (a bad one is a ValueError
+    or WeightsError naming it); a worker that cannot start is fatal (workers.WorkerStartupError)."""
     seeds = [config.seed + i for i in range(config.episodes)]
     csv_path = (Path(config.csv_path) if config.csv_path
-                else (Path(json_path).with_suffix(".csv") if json_path else None))
+                else Path(json_path).with_suffix(".csv") if json_path else None)
+    _check_output_path(Path(json_path) if json_path is not None else None, "--json")
+    _check_output_path(csv_path, "--csv")
+    env, _ = make_system(config.system)  # loads and checks every weights file once, here
+    env.close()
     done = _read_rows(csv_path, set(seeds)) if csv_path else {}
+    if csv_path is not None:
+        _check_settings(csv_path, config, resuming=csv_path.exists() and csv_path.stat().st_size > 0)
     todo = [s for s in seeds if s not in done]
     start = time.perf_counter()
     handle = None
     writer = None
     if csv_path is not None:
         csv_path.parent.mkdir(parents=True, exist_ok=True)
-        if done:  # rewrite the rows kept (drops a half-written line), then append
-            tmp = csv_path.with_name(csv_path.name + ".tmp")
-            with open(tmp, "w", newline="") as rewrite:
-                w = csv.DictWriter(rewrite, FIELDS)
-                w.writeheader()
-                for s in seeds:
-                    if s in done:
-                        w.writerow({k: done[s].get(k, "") for k in FIELDS})
-            os.replace(tmp, csv_path)
-            handle = open(csv_path, "a", newline="")  # noqa: SIM115 - closed in the finally below
-            writer = csv.DictWriter(handle, FIELDS)
-        else:
-            handle = open(csv_path, "w", newline="")  # noqa: SIM115 - closed in the finally below
-            writer = csv.DictWriter(handle, FIELDS)
-            writer.writeheader()
+        # Rewrite the rows kept (drops a half-written line from a kill), then append.
+        tmp = csv_path.with_name(csv_path.name + ".tmp")
+        with open(tmp, "w", newline="") as rewrite:
+            w = csv.DictWriter(rewrite, FIELDS)
+            w.writeheader()
+            for s in seeds:
+                if s in done:
+                    w.writerow({k: done[s].get(k, "") for k in FIELDS})
+        os.replace(tmp, csv_path)
+        handle = open(csv_path, "a", newline="")  # noqa: SIM115 - appended to as episodes finish; closed below
+        writer = csv.DictWriter(handle, FIELDS)
     finished = dict(done)
-    retried: set[int] = set()
     if progress:
         progress(len(finished), len(seeds))
-    try:
-        if todo:
-            context = mp.get_context("spawn")  # GL contexts do not survive fork()
-            tasks: mp.Queue = context.Queue()
-            results: mp.Queue = context.Queue()
-            for s in todo:
-                tasks.put(s)
-            def start_worker():
-                worker = context.Process(target=_worker, args=(config.system, tasks, results), daemon=True)
-                worker.start()
-                return worker
 
-            workers = [start_worker() for _ in range(min(config.workers, len(todo)))]
-            flying: dict[int, int] = {}  # worker pid -> seed it is flying
-            pending = len(todo)
-            while pending:
-                try:
-                    row = results.get(timeout=5)
-                except queue.Empty:
-                    for i, worker in enumerate(workers):
-                        if worker.is_alive() or worker.exitcode == 0:
-                            continue
-                        seed = flying.pop(worker.pid, None)
-                        log.warning("worker %d died (exit code %s) flying course seed %s; starting another",
-                                    worker.pid, worker.exitcode, seed)
-                        workers[i] = start_worker()
-                        if seed is not None:
-                            results.put({"seed": seed, "outcome": "error",
-                                         "error": f"worker process died with exit code {worker.exitcode}"})
-                    continue
-                if "started" in row:
-                    flying[row["pid"]] = row["started"]
-                    continue
-                seed = int(row["seed"])
-                if row["outcome"] == "error" and seed not in retried:
-                    log.warning("episode with course seed %d failed, rerunning once:\n%s", seed, row["error"])
-                    retried.add(seed)
-                    tasks.put(seed)
-                    continue
-                pending -= 1
-                row = {k: row.get(k, "") for k in FIELDS}
-                finished[seed] = row
-                if writer is not None:
-                    assert handle is not None  # opened with the writer
-                    writer.writerow(row)
-                    handle.flush()
-                    os.fsync(handle.fileno())
-                if progress:
-                    progress(len(finished), len(seeds))
-            for _ in workers:
-                tasks.put(None)
-            for w in workers:
-                w.join(timeout=30)
+    def record(seed: int, row: dict | None, error: str | None) -> None:
+        if row is None:
+            log.warning("episode with course seed %d failed twice; counted as an error:\n%s", seed, error)
+            row = {"seed": seed, "outcome": "error", "error": error or ""}
+        row = {k: row.get(k, "") for k in FIELDS}
+        finished[seed] = row
+        if writer is not None and handle is not None:
+            writer.writerow(row)
+            handle.flush()
+            os.fsync(handle.fileno())
+        if progress:
+            progress(len(finished), len(seeds))
+
+    try:
+        run_tasks(make_system, (config.system,), _fly, todo, config.workers, record)
     finally:
         if handle is not None:
             handle.close()
     rows = [finished[s] for s in seeds]
     summary = _summarise(rows, config, time.perf_counter() - start)
     if json_path is not None:
-        atomic_write_text(Path(json_path), json.dumps(summary, indent=2))
+        atomic_write_text(Path(json_path), json_text(summary))
     return summary
 
 

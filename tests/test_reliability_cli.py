@@ -1,0 +1,140 @@
+"""Fail clearly, fail safe (issue 21), at the command line and in the shared worker scheduler: bad input ends
+fast with exit code 2 and a message naming it; a resume with other settings is refused; nothing hangs."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from monoavoid.cli import main
+from monoavoid.system.workers import WorkerStartupError, run_tasks
+
+
+def _cli(*args: str, timeout: float = 60) -> tuple[int, str, float]:
+    start = time.perf_counter()
+    out = subprocess.run([sys.executable, "-m", "monoavoid.cli", *args], capture_output=True, text=True,
+                         timeout=timeout)
+    return out.returncode, out.stderr, time.perf_counter() - start
+
+
+@pytest.mark.parametrize("threshold", ["1.5", "nan", "-0.1"])
+def test_a_bad_threshold_is_refused_before_flying(threshold, capsys):
+    assert main(["evaluate", "--system", "hybrid-expert", "--threshold", threshold, "--episodes", "1"]) == 2
+    assert "threshold must lie in [0, 1]" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("content", [None, pytest.param(b"", marks=pytest.mark.slow),
+                                     pytest.param(b"not a safetensors file", marks=pytest.mark.slow)])
+def test_missing_empty_or_corrupt_weights_end_fast_naming_the_file(tmp_path, content):
+    weights = tmp_path / "policy.safetensors"
+    if content is not None:
+        weights.write_bytes(content)
+    code, err, wall = _cli("evaluate", "--system", "rl", "--episodes", "2", "--workers", "2",
+                           "--policy-weights", str(weights), "--json", str(tmp_path / "out.json"))
+    assert code == 2 and str(weights) in err and wall < 30, (code, err, wall)
+    assert "Traceback" not in err  # one line (beside the progress bar), not a traceback
+    assert len([line for line in err.splitlines() if line.startswith("monoavoid evaluate: error:")]) == 1
+    assert not (tmp_path / "out.json").exists()
+
+
+def test_a_negative_seed_and_a_json_directory_are_refused(tmp_path, capsys):
+    assert main(["evaluate", "--system", "straight", "--depth", "true", "--seed", "-5", "--episodes", "1"]) == 2
+    assert "seed must be >= 0" in capsys.readouterr().err
+    assert main(["evaluate", "--system", "straight", "--depth", "true", "--episodes", "1", "--json", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_resume_with_other_settings_is_refused(tmp_path, capsys):
+    csv = tmp_path / "rows.csv"
+    common = ["evaluate", "--depth", "true", "--episodes", "2", "--workers", "1", "--csv", str(csv)]
+    assert main([*common, "--system", "straight"]) == 0
+    assert main([*common, "--system", "expert-only"]) == 2
+    err = capsys.readouterr().err
+    assert "other settings" in err and "system.system" in err and "'straight'" in err
+    assert main([*common, "--system", "straight"]) == 0  # the same settings resume (nothing left to fly)
+
+
+def test_the_summary_is_strict_json():
+    from monoavoid.system.evaluation import json_text
+
+    text = json_text({"a": float("nan"), "b": [1.0, float("inf")], "c": {"d": None}})
+    assert json.loads(text) == {"a": None, "b": [1.0, None], "c": {"d": None}}
+
+
+def test_interrupting_a_command_exits_cleanly_saying_how_to_resume(monkeypatch, capsys):
+    import monoavoid.system.evaluation as evaluation
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(evaluation, "evaluate", interrupted)
+    assert main(["evaluate", "--system", "straight", "--depth", "true", "--episodes", "1"]) == 130
+    assert "rerun the same command to resume" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------- the scheduler
+def _build_fails(_: int) -> None:
+    raise ValueError("no such weights")
+
+
+def _build_dies(_: int) -> None:
+    os._exit(7)
+
+
+def _build_ok(marker: str) -> str:
+    return marker
+
+
+def _square_or_die_once(marker: str, task: int) -> int:
+    if task == 3 and not os.path.exists(marker):
+        Path(marker).write_text("died")
+        os._exit(9)  # killed mid-task, once
+    return task * task
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("build", [_build_fails, _build_dies])
+def test_a_worker_that_cannot_start_is_fatal_not_restarted_forever(build):
+    start = time.perf_counter()
+    with pytest.raises(WorkerStartupError):
+        run_tasks(build, (0,), _square_or_die_once, [1, 2, 3], 2, lambda *a: None)
+    assert time.perf_counter() - start < 30
+
+
+@pytest.mark.slow
+def test_a_task_whose_worker_died_is_rerun_once_and_none_is_lost_or_duplicated(tmp_path):
+    results: list[tuple[int, int | None, str | None]] = []
+    marker = str(tmp_path / "died")
+    run_tasks(_build_ok, (marker,), _square_or_die_once, list(range(6)), 2, lambda *r: results.append(r))
+    assert sorted(task for task, _, _ in results) == list(range(6))
+    assert all(value == task * task and error is None for task, value, error in results)
+    assert Path(marker).exists()  # the worker did die once
+
+
+@pytest.mark.slow
+def test_growing_a_collision_collection_flies_the_missing_episodes(tmp_path):
+    from monoavoid.safety.data import load_collision_data
+    from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
+
+    def config(out: Path, episodes: int) -> CollectCollisionConfig:
+        return CollectCollisionConfig(pilot="straight", depth="true", episodes=episodes, seed=40, out_dir=str(out),
+                                      workers=2, episodes_per_shard=2)
+
+    collect_collision(config(tmp_path / "grown", 3))
+    assert collect_collision(config(tmp_path / "grown", 4))["episodes"] == 4
+    collect_collision(config(tmp_path / "fresh", 4))
+    grown, fresh = load_collision_data(tmp_path / "grown"), load_collision_data(tmp_path / "fresh")
+    np.testing.assert_array_equal(grown.features, fresh.features)
+    assert grown.outcomes == fresh.outcomes
+    (tmp_path / "grown" / "shard_00000.npz").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ValueError, match=r"shard_00000.npz is corrupt or truncated"):
+        load_collision_data(tmp_path / "grown")
+    assert collect_collision(config(tmp_path / "grown", 4))["episodes"] == 4  # a rerun re-collects it

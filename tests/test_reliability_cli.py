@@ -138,3 +138,62 @@ def test_growing_a_collision_collection_flies_the_missing_episodes(tmp_path):
     with pytest.raises(ValueError, match=r"shard_00000.npz is corrupt or truncated"):
         load_collision_data(tmp_path / "grown")
     assert collect_collision(config(tmp_path / "grown", 4))["episodes"] == 4  # a rerun re-collects it
+
+
+def test_weights_holding_nan_are_refused_on_load(tmp_path):
+    import torch
+
+    from monoavoid.registry import load_weights
+    from monoavoid.weights_io import WeightsError, save_tensors
+
+    good = load_weights("policy_true_l20")
+    tensors = {k: v.clone() for k, v in good.tensors.items()}
+    first = next(k for k, v in tensors.items() if v.is_floating_point())
+    tensors[first].view(-1)[0] = torch.nan
+    path = save_tensors(tmp_path / "nan_policy.safetensors", tensors, good.sidecar)
+    with pytest.raises(WeightsError, match=r"nan_policy.safetensors holds non-finite values"):
+        load_weights(path)
+
+
+def test_collect_collision_with_bad_policy_weights_ends_fast(tmp_path):
+    weights = tmp_path / "policy.safetensors"
+    weights.write_bytes(b"")
+    code, err, wall = _cli("collect-collision", "--episodes", "2", "--depth", "true", "--out", str(tmp_path / "data"),
+                           "--policy-weights", str(weights))
+    assert code == 2 and str(weights) in err and "Traceback" not in err and wall < 30, (code, err, wall)
+
+
+def test_the_hybrid_hovers_when_its_kinematics_are_not_finite():
+    import monoavoid as m
+
+    env, pilot = m.make_system("hybrid-expert", depth="true")
+    try:
+        obs, _ = env.reset(seed=0)
+        for _ in range(5):
+            obs, *_ = env.step(pilot.act(obs))
+        bad = {**obs, "kinematics": np.full(16, np.nan, np.float32)}
+        action = pilot.act(bad)  # the predictor's NaN counts as danger; the contingency hovers
+        assert pilot.controller == "contingency" and np.array_equal(action, np.zeros(3, np.float32))
+        env.step(action)  # and the env flies it
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+def test_growing_a_depth_collection_gives_the_data_of_a_fresh_one(tmp_path):
+    from monoavoid.perception.collection import CollectConfig, collect_depth, load_depth_dataset
+
+    def config(out: Path, frames: int) -> CollectConfig:
+        return CollectConfig(frames=frames, seed=70, out_dir=str(out), shard_courses=2)
+
+    collect_depth(config(tmp_path / "grown", 60))  # stops part-way through a course
+    collect_depth(config(tmp_path / "grown", 150))
+    collect_depth(config(tmp_path / "fresh", 150))
+    grown, fresh = load_depth_dataset(tmp_path / "grown"), load_depth_dataset(tmp_path / "fresh")
+    assert len(grown) == len(fresh) == 150
+    np.testing.assert_array_equal(grown.course_seed, fresh.course_seed)
+    np.testing.assert_array_equal(grown.steps, fresh.steps)
+    np.testing.assert_array_equal(grown.images, fresh.images)
+    (tmp_path / "grown" / "shard_00000.npz").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ValueError, match=r"shard_00000.npz is corrupt or truncated"):
+        load_depth_dataset(tmp_path / "grown")

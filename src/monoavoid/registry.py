@@ -79,4 +79,8 @@ def load_weights(name_or_path: str | Path, how_to_make: str = "") -> Weights:
     path = weights_path(name_or_path)
     how = how_to_make or "monoavoid reproduce --retrain"
     tensors, sidecar = load_tensors(path, how)
+    for key, tensor in tensors.items():
+        if tensor.is_floating_point() and not bool(tensor.isfinite().all()):
+            raise WeightsError(f"weights file {path} holds non-finite values (NaN or inf) in {key!r}; a network "
+                               f"trained into NaN flies blind: remake it with `{how}`")
     return Weights(path.stem, weights_kind(path.stem), path, tensors, sidecar)

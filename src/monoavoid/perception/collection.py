@@ -16,6 +16,7 @@ import json
 import logging
 import math
 import os
+import zipfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -122,11 +123,19 @@ def fly_course(env: StreetCourseEnv, course_seed: int, config: CollectConfig) ->
     return {"images": np.stack(images), "depth": np.stack(depths), "steps": np.asarray(steps, np.int32)}
 
 
+def _load_manifest(path: Path) -> dict:
+    try:
+        return dict(json.loads(path.read_text()))
+    except (json.JSONDecodeError, UnicodeDecodeError, ValueError) as error:
+        raise ValueError(f"{path} is not a valid manifest ({error}); collect into a new folder, or delete the folder "
+                         "to collect it again") from error
+
+
 def _read_manifest(out: Path, config: CollectConfig) -> dict:
     path = out / MANIFEST
     if not path.exists():
         return {"version": FORMAT_VERSION, "config": asdict(config), "shards": [], "frames": 0, "next_course": 0}
-    manifest = json.loads(path.read_text())
+    manifest = _load_manifest(path)
     if manifest.get("version") != FORMAT_VERSION:
         raise ValueError(f"{path} has format version {manifest.get('version')}, expected {FORMAT_VERSION}; "
                          "collect into a new folder")
@@ -155,6 +164,12 @@ def collect_depth(config: CollectConfig, progress: Callable[[int, int], None] | 
     manifest = _read_manifest(out, config)
     env = StreetCourseEnv()
     buffer: dict[str, list[np.ndarray]] = {"images": [], "depth": [], "steps": [], "course_seed": [], "is_val": []}
+    shards = manifest["shards"]
+    if shards and shards[-1].get("truncated") and manifest["frames"] < config.frames:
+        # The last shard stopped part-way through its last course (the old target was reached there): fly that
+        # shard's courses again, whole, so a grown collection holds what a fresh one of this size would.
+        last = shards.pop()
+        manifest.update(frames=manifest["frames"] - last["frames"], next_course=last["first_course"])
     try:
         course = manifest["next_course"]
         frames = manifest["frames"]
@@ -164,6 +179,7 @@ def collect_depth(config: CollectConfig, progress: Callable[[int, int], None] | 
             seed = config.seed + course
             kept = fly_course(env, seed, config)
             n = min(len(kept["images"]), config.frames - frames - pending)
+            truncated = n < len(kept["images"])
             for key in ("images", "depth", "steps"):
                 buffer[key].append(kept[key][:n])
             buffer["course_seed"].append(np.full(n, seed, np.int64))
@@ -175,7 +191,7 @@ def collect_depth(config: CollectConfig, progress: Callable[[int, int], None] | 
                 arrays = {key: np.concatenate(value) for key, value in buffer.items()}
                 name = _write_shard(out, len(manifest["shards"]), arrays)
                 manifest["shards"].append({"file": name, "frames": pending, "first_course": first_course,
-                                           "end_course": course})
+                                           "end_course": course, "truncated": truncated})
                 frames += pending
                 pending = 0
                 manifest.update(frames=frames, next_course=course, config=asdict(config))
@@ -210,16 +226,20 @@ def load_depth_dataset(data_dir: str | Path) -> DepthDataset:
     path = data_dir / MANIFEST
     if not path.exists():
         raise FileNotFoundError(f"{path} not found; collect the data with `monoavoid collect-depth --out {data_dir}`")
-    manifest = json.loads(path.read_text())
+    manifest = _load_manifest(path)
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("images", "depth", "steps", "course_seed", "is_val")}
     for shard in manifest["shards"]:
         file = data_dir / shard["file"]
         if not file.exists():
             raise FileNotFoundError(f"{file} listed in {path} is missing; "
                                     f"rerun `monoavoid collect-depth --out {data_dir}`")
-        with np.load(file) as arrays:
-            for key in parts:
-                parts[key].append(arrays[key])
+        try:
+            with np.load(file) as arrays:
+                for key in parts:
+                    parts[key].append(arrays[key])
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as error:
+            raise ValueError(f"depth shard {file} is corrupt or truncated ({type(error).__name__}); collect into a "
+                             f"new folder (or delete {data_dir} to collect it again)") from error
     if not parts["images"]:
         raise ValueError(f"{data_dir} holds no frames yet; run `monoavoid collect-depth --out {data_dir}`")
     return DepthDataset(**{k: np.concatenate(v) for k, v in parts.items()})

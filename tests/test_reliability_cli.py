@@ -197,3 +197,26 @@ def test_growing_a_depth_collection_gives_the_data_of_a_fresh_one(tmp_path):
     (tmp_path / "grown" / "shard_00000.npz").write_bytes(b"PK\x03\x04 truncated")
     with pytest.raises(ValueError, match=r"shard_00000.npz is corrupt or truncated"):
         load_depth_dataset(tmp_path / "grown")
+
+
+def test_a_nan_depth_estimate_makes_the_hybrid_stop_not_fly_on():
+    import monoavoid as m
+    from monoavoid.sim.actions import action_to_velocity
+
+    env, pilot = m.make_system("hybrid-expert", depth="true")
+    try:
+        obs, _ = env.reset(seed=0)
+        for _ in range(5):
+            obs, *_ = env.step(pilot.act(obs))
+        forward_mps = []
+        for _ in range(40):  # past the expert's stop phase: read as free space, NaN made it fly on at 2.5 m/s
+            blind = {**obs, "depth": np.full((9, 16), np.nan, np.float32)}  # the depth this system reads
+            action = pilot.act(blind)
+            assert pilot.controller == "contingency"
+            forward_mps.append(float(action_to_velocity(action)[0]))
+            obs, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                break
+        assert max(forward_mps) <= 0.05, forward_mps
+    finally:
+        env.close()

@@ -48,6 +48,8 @@ _PUBLIC = {
     "velocity_action": "monoavoid.sim.actions",
     "PaperAction": "monoavoid.sim.actions",
     "write_video": "monoavoid.system.video",
+    "list_courses": "monoavoid.sim.courses",
+    "load_course": "monoavoid.sim.courses",
 }
 
 __all__ = [
@@ -66,7 +68,9 @@ __all__ = [
     "StreetCourseEnv",
     "SystemConfig",
     "__version__",
+    "list_courses",
     "list_weights",
+    "load_course",
     "load_weights",
     "make_system",
     "rollout",
@@ -81,6 +85,7 @@ if TYPE_CHECKING:
     from monoavoid.registry import list_weights, load_weights, weights_path
     from monoavoid.sim.actions import PaperAction, velocity_action
     from monoavoid.sim.config import CameraConfig, CourseConfig, DroneConfig, EnvConfig
+    from monoavoid.sim.courses import list_courses, load_course
     from monoavoid.sim.env import StreetCourseEnv
     from monoavoid.sim.pilots import StraightPilot
     from monoavoid.sim.rollout import Pilot, rollout

@@ -42,7 +42,7 @@ def _collect_depth(args: argparse.Namespace) -> int:
 
     from monoavoid.perception.collection import CollectConfig, collect_depth
 
-    config = CollectConfig(frames=args.frames, seed=args.seed, out_dir=args.out)
+    config = CollectConfig(frames=args.frames, seed=args.seed, out_dir=args.out, course=args.course)
     with tqdm(total=config.frames, unit="frame", desc="collect-depth") as bar:
         def progress(done: int, total: int) -> None:
             bar.n = done
@@ -69,7 +69,7 @@ def _eval_depth(args: argparse.Namespace) -> int:
     from monoavoid.perception.evaluation import EvalDepthConfig, evaluate_depth
 
     result = evaluate_depth(EvalDepthConfig(frames=args.frames, seed=args.seed, weights=args.weights,
-                                            precision=args.precision), args.json)
+                                            precision=args.precision, course=args.course), args.json)
     keys = ("mae", "mse", "rmsle", "huber", "mae_m", "abs_rel", "delta_1.25", "mae_m_near", "abs_rel_near",
             "delta_1.25_near")
     print("| " + " | ".join(keys) + " |\n|" + "---|" * len(keys))
@@ -111,15 +111,26 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate_suite(args: argparse.Namespace) -> int:
+    from monoavoid.system.suite import SuiteConfig, evaluate_suite
+
+    config = SuiteConfig(system=_system_config(args), episodes=args.episodes, seed=args.seed, workers=args.workers,
+                         out_dir=args.out, courses=tuple(args.courses))
+    result = evaluate_suite(config, progress=print)
+    print(result["table"])
+    print(f"plot: {result['plot']}")
+    return 0
+
+
 def _plot_episodes(args: argparse.Namespace) -> int:
-    from monoavoid.sim.config import CourseConfig
+    from monoavoid.sim.courses import load_course
     from monoavoid.system.evaluation import record_episodes
     from monoavoid.system.plots import plot_controlled_episodes
 
     episodes = record_episodes(_system_config(args), args.seeds)
     title = (f"{args.system}" + (f" ({args.expert} expert)" if args.system == "expert-only" else "")
              + f", {args.depth} depth")
-    print(plot_controlled_episodes(episodes, CourseConfig(), args.out, title))
+    print(plot_controlled_episodes(episodes, load_course(args.course).course, args.out, title))
     return 0
 
 
@@ -135,7 +146,7 @@ def _train_policy(args: argparse.Namespace) -> int:
                                envs=args.envs, seed=args.seed, eval_every=args.eval_every,
                                eval_episodes=args.eval_episodes,
                                max_steps=args.steps, init_weights=args.init_weights,
-                               rainbow=rainbow)
+                               rainbow=rainbow, course=args.course)
     summary = train_policy(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps")},
                      indent=2))
@@ -149,7 +160,7 @@ def _collect_collision(args: argparse.Namespace) -> int:
 
     config = CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed, out_dir=args.out,
                                     depth=args.depth, workers=args.workers, policy_weights=args.policy_weights,
-                                    depth_weights=args.depth_weights)
+                                    depth_weights=args.depth_weights, course=args.course)
     with tqdm(unit="shard", desc="collect-collision") as bar:
         def progress(done: int, total: int) -> None:
             bar.total = total
@@ -196,7 +207,7 @@ def _eval_collision(args: argparse.Namespace) -> int:
     data_dirs = args.data or [f"out/collision_eval_{args.pilot}_{args.seed}"]
     if len(data_dirs) == 1 and not any(Path(data_dirs[0]).glob("shard_*.npz")):
         collect_collision(CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed,
-                                                 out_dir=data_dirs[0], workers=args.workers))
+                                                 out_dir=data_dirs[0], workers=args.workers, course=args.course))
     weights = args.weights or DEFAULT_PREDICTOR[args.pilot]
     figures, _ = evaluate_collision(load_net(weights), load_collision_data(*data_dirs), seed=args.seed,
                                     batches=args.batches, threshold=args.threshold)
@@ -267,11 +278,18 @@ def _add_depth_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--depth-weights", help="depth CNN weights, a registered name or a path (default: depth)")
 
 
+def _add_course_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--course", default="paper",
+                        help="course flown: a shipped name (paper, dense, narrow, long, noisy-odometry, overcast, "
+                             "dusk, fog) or a .toml course file (docs/courses.md); default: paper")
+
+
 def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = None) -> None:
     """The flags of a system (SystemConfig), defined once for demo, evaluate and plot-episodes."""
     parser.add_argument("--system", required=default is None, default=default, choices=list(SYSTEMS),
                         help="hybrid-expert (the paper's system), hybrid-astar, rl, expert-only, straight, "
                              "astar-only, dodge")
+    _add_course_flag(parser)
     _add_depth_flags(parser)
     parser.add_argument("--expert", choices=list(EXPERTS), default="improved",
                         help="contingency expert: Algorithm 1 as written (paper) or corridor-clearing (improved)")
@@ -291,7 +309,8 @@ def _system_config(args: argparse.Namespace):
 
     return SystemConfig(system=args.system, depth=args.depth, expert=args.expert, trigger=args.trigger,
                         trigger_range_m=args.trigger_range, threshold=args.threshold, depth_weights=args.depth_weights,
-                        policy_weights=args.policy_weights, collision_weights=args.collision_weights)
+                        policy_weights=args.policy_weights, collision_weights=args.collision_weights,
+                        course=args.course)
 
 
 # ----------------------------------------------------------------------------------------------- one per command
@@ -313,6 +332,23 @@ def _add_evaluate(sub) -> None:
     evaluation.add_argument("--json", help="summary JSON (the per-episode CSV goes beside it unless --csv)")
     evaluation.add_argument("--csv", help="per-episode CSV; rerunning with the same path resumes")
     evaluation.set_defaults(func=_evaluate)
+
+
+def _add_evaluate_suite(sub) -> None:
+    from monoavoid.sim.courses import SUITE
+    from monoavoid.system.suite import SUITE_SEED
+
+    suite = sub.add_parser("evaluate-suite", help="fly a system on every course of the distribution-shift suite "
+                                                  "(paired seeds); per-course CSV + JSON, a table and a plot")
+    _add_system_flags(suite)
+    suite.add_argument("--episodes", type=int, default=200, help="courses per suite course")
+    suite.add_argument("--seed", type=int, default=SUITE_SEED, help="episode i flies course seed S + i on every course")
+    suite.add_argument("--workers", type=int, default=2, help="parallel worker processes")
+    suite.add_argument("--out", default="out/suite",
+                       help="output folder (SYSTEM_COURSE.csv/.json, SYSTEM_suite.md/.png)")
+    suite.add_argument("--courses", nargs="+", default=list(SUITE),
+                       help="course names or .toml files; the first is the reference (default: the shipped suite)")
+    suite.set_defaults(func=_evaluate_suite)
 
 
 def _add_plot_episodes(sub) -> None:
@@ -343,6 +379,7 @@ def _add_depth_commands(sub) -> None:
     collect.add_argument("--frames", type=int, default=14048, help="frames to store (paper: 14,048)")
     collect.add_argument("--seed", type=int, default=0, help="first course seed")
     collect.add_argument("--out", default="data/depth", help="output folder (shards + manifest.json)")
+    _add_course_flag(collect)
     collect.set_defaults(func=_collect_depth)
 
     train = sub.add_parser("train-depth", help="train the depth CNN (resumes from --out/checkpoint.safetensors)")
@@ -364,6 +401,7 @@ def _add_depth_commands(sub) -> None:
     evaluate.add_argument("--weights", help="weights, a registered name or a path (default: depth)")
     evaluate.add_argument("--precision", choices=["auto", "bf16", "fp32"], default="auto")
     evaluate.add_argument("--json", help="write the metrics here")
+    _add_course_flag(evaluate)
     evaluate.set_defaults(func=_eval_depth)
 
     export = sub.add_parser("export-depth", help="copy a run's best depth weights (+ sidecar) to the shipped place")
@@ -397,6 +435,7 @@ def _add_policy_commands(sub) -> None:
                                                "instead of from scratch")
     policy.add_argument("--lr", type=float,
                         help="Adam learning rate (default: RainbowConfig's 5e-4; lower for a fine-tune)")
+    _add_course_flag(policy)
     policy.set_defaults(func=_train_policy)
 
     export_p = sub.add_parser("export-policy",
@@ -424,6 +463,7 @@ def _add_collision_commands(sub) -> None:
     _add_depth_flags(collect)
     collect.add_argument("--workers", type=int, default=2)
     collect.add_argument("--policy-weights", help="Rainbow weights for --pilot rl (name or path; default: shipped)")
+    _add_course_flag(collect)
     collect.set_defaults(func=_collect_collision)
 
     train_c = sub.add_parser("train-collision", help="train the collision predictor (25 %% positive batches; resumes)")
@@ -467,6 +507,7 @@ def _add_collision_commands(sub) -> None:
     eval_c.add_argument("--workers", type=int, default=2)
     eval_c.add_argument("--json")
     eval_c.add_argument("--figure", help="reliability diagram + lead-time histogram PNG")
+    _add_course_flag(eval_c)
     eval_c.set_defaults(func=_eval_collision)
 
 
@@ -495,7 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="monoavoid", description=(monoavoid.__doc__ or "").split("\n")[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_demo, _add_evaluate, _add_plot_episodes, _add_benchmark, _add_depth_commands,
+    for add in (_add_demo, _add_evaluate, _add_evaluate_suite, _add_plot_episodes, _add_benchmark, _add_depth_commands,
                 _add_policy_commands, _add_collision_commands, _add_reproduce):
         add(sub)
     return parser

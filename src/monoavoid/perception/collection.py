@@ -49,6 +49,8 @@ class CollectConfig:
     """Steps between the starts of kept clips."""
     val_every: int = 10
     """Course k goes to validation when k % val_every == val_every - 1."""
+    course: str = "paper"
+    """The course flown: a shipped course name or a .toml course file."""
 
     def __post_init__(self) -> None:
         if self.frames < 1:
@@ -140,7 +142,8 @@ def _read_manifest(out: Path, config: CollectConfig) -> dict:
         raise ValueError(f"{path} has format version {manifest.get('version')}, expected {FORMAT_VERSION}; "
                          "collect into a new folder")
     previous = dict(manifest["config"])
-    for key in ("seed", "clip_len", "clip_every", "val_every"):
+    previous.setdefault("course", "paper")  # collections from before course files flew the paper's course
+    for key in ("seed", "clip_len", "clip_every", "val_every", "course"):
         if previous[key] != getattr(config, key):
             raise ValueError(f"{out} was collected with {key}={previous[key]}, not {getattr(config, key)}; "
                              "resume with the same settings or collect into a new folder")
@@ -162,7 +165,7 @@ def collect_depth(config: CollectConfig, progress: Callable[[int, int], None] | 
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     manifest = _read_manifest(out, config)
-    env = StreetCourseEnv()
+    env = StreetCourseEnv(course=config.course)
     buffer: dict[str, list[np.ndarray]] = {"images": [], "depth": [], "steps": [], "course_seed": [], "is_val": []}
     shards = manifest["shards"]
     if shards and shards[-1].get("truncated") and manifest["frames"] < config.frames:

@@ -28,36 +28,38 @@ class EvalDepthConfig:
     weights: str | None = None
     """Weights file (default: the shipped src/monoavoid/weights/depth.safetensors)."""
     precision: str = "auto"
+    course: str = "paper"
+    """The course whose frames are scored: a shipped course name or a .toml course file."""
 
 
-def collect_eval_frames(frames: int, seed: int, frames_in: int = 1) -> dict[str, np.ndarray]:
+def collect_eval_frames(frames: int, seed: int, frames_in: int = 1, course: str = "paper") -> dict[str, np.ndarray]:
     """Fly fresh courses (seed, seed + 1, ...) with the collection pilot; images and true depth in memory.
 
     `stack` (frames, frames_in) indexes each frame's history in `images` (see `training.history_indices`)."""
     from monoavoid.perception.collection import DepthDataset
     from monoavoid.perception.training import history_indices
 
-    config = CollectConfig(frames=frames, seed=seed, clip_len=max(4, frames_in), clip_every=12)
-    env = StreetCourseEnv()
+    config = CollectConfig(frames=frames, seed=seed, clip_len=max(4, frames_in), clip_every=12, course=course)
+    env = StreetCourseEnv(course=course)
     parts: dict[str, list[np.ndarray]] = {"images": [], "depth": [], "steps": [], "course_seed": []}
     try:
-        course = 0
+        index = 0
         while sum(len(i) for i in parts["images"]) < frames:
-            kept = fly_course(env, seed + course, config)
+            kept = fly_course(env, seed + index, config)
             for key in ("images", "depth", "steps"):
                 parts[key].append(kept[key])
-            parts["course_seed"].append(np.full(len(kept["steps"]), seed + course))
-            course += 1
+            parts["course_seed"].append(np.full(len(kept["steps"]), seed + index))
+            index += 1
     finally:
         env.close()
     data = DepthDataset(is_val=np.zeros(0, bool), **{k: np.concatenate(v) for k, v in parts.items()})
     return {"images": data.images, "depth": data.depth[:frames], "stack": history_indices(data, frames_in)[:frames],
-            "courses": np.array(course)}
+            "courses": np.array(index)}
 
 
 def evaluate_depth(config: EvalDepthConfig, json_path: str | Path | None = None) -> dict:
     estimator = DepthEstimator(config.weights, precision=config.precision)
-    data = collect_eval_frames(config.frames, config.seed, estimator.frames_in)
+    data = collect_eval_frames(config.frames, config.seed, estimator.frames_in, config.course)
     estimates = []
     for start in range(0, config.frames, 64):
         stack = data["stack"][start : start + 64]

@@ -81,6 +81,8 @@ class TrainPolicyConfig:
     """Start the first stage from these policy weights (e.g. a shipped policy, to fine-tune it) instead of from
     scratch; ignored when resuming from a checkpoint."""
     rainbow: RainbowConfig = RainbowConfig()
+    course: str = "paper"
+    """The course trained on (and greedily evaluated on): a shipped course name or a .toml course file."""
 
     def __post_init__(self) -> None:
         parse_schedule(self.penalty_schedule)
@@ -103,12 +105,12 @@ class _DropImage(gym.ObservationWrapper):
         return {k: v for k, v in observation.items() if k != "image"}
 
 
-def _make_env(penalty: float, keep_image: bool) -> Callable[[], gym.Env]:
+def _make_env(penalty: float, keep_image: bool, course: str = "paper") -> Callable[[], gym.Env]:
     def thunk() -> gym.Env:
         import monoavoid  # noqa: F401 - GL backend in the worker
         from monoavoid.sim.env import StreetCourseEnv
 
-        env = StreetCourseEnv(action_mode="discrete", collision_penalty=penalty)
+        env = StreetCourseEnv(course=course, action_mode="discrete", collision_penalty=penalty)
         return env if keep_image else _DropImage(env)
 
     return thunk
@@ -130,13 +132,13 @@ class _DepthSource:
 _EVAL_WORKER: dict = {}
 
 
-def _init_eval_worker(depth: str, depth_weights: str | None, penalty: float, atoms: int) -> None:
+def _init_eval_worker(depth: str, depth_weights: str | None, penalty: float, atoms: int, course: str) -> None:
     import monoavoid  # noqa: F401 - GL backend in the worker
     from monoavoid.policy.network import RainbowNet
     from monoavoid.sim.env import StreetCourseEnv
 
     torch.set_num_threads(1)
-    _EVAL_WORKER.update(env=StreetCourseEnv(action_mode="discrete", collision_penalty=penalty),
+    _EVAL_WORKER.update(env=StreetCourseEnv(course=course, action_mode="discrete", collision_penalty=penalty),
                         source=_DepthSource(depth, depth_weights), net=RainbowNet(atoms=atoms))
 
 
@@ -173,7 +175,7 @@ def greedy_evaluation(agent: RainbowAgent, config: TrainPolicyConfig, penalty: f
     support = agent.support.tolist()
     context = mp.get_context("spawn")
     with context.Pool(min(config.envs, episodes), initializer=_init_eval_worker,
-                      initargs=(config.depth, config.depth_weights, penalty, len(support))) as pool:
+                      initargs=(config.depth, config.depth_weights, penalty, len(support), config.course)) as pool:
         results = pool.map(_eval_episode, [(seed + i, weights, support) for i in range(episodes)], chunksize=1)
     outcomes = [o for o, _ in results]
     completed = [n for o, n in results if o == "completed"]
@@ -254,7 +256,8 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
 
     while state["stage"] < len(stages) and budget_left():
         penalty, stage_length = stages[state["stage"]]
-        envs = gym.vector.AsyncVectorEnv([_make_env(penalty, config.depth == "estimated") for _ in range(config.envs)],
+        envs = gym.vector.AsyncVectorEnv([_make_env(penalty, config.depth == "estimated", config.course)
+                                          for _ in range(config.envs)],
                                          context="spawn",
                                          autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         obs, _ = envs.reset(seed=[config.seed * 100_000 + state["episodes"] + i for i in range(config.envs)])

@@ -65,8 +65,11 @@ def _create_gl_context(width: int, height: int) -> object:
 class CameraRenderer:
     """Renders the front camera (RGB uint8 + metric planar depth) and the chase view of one model."""
 
-    def __init__(self, model: mujoco.MjModel, camera: CameraConfig, front_id: int, chase_id: int) -> None:
+    def __init__(self, model: mujoco.MjModel, camera: CameraConfig, front_id: int, chase_id: int,
+                 fog: bool = False) -> None:
+        """`fog`: render the model's fog (`model.vis.map.fogstart/fogend`, set by the env from the course)."""
         self.model = model
+        self.fog = fog
         self.camera = camera
         self.front_id = front_id
         self.chase_id = chase_id
@@ -90,6 +93,7 @@ class CameraRenderer:
             self._scene = mujoco.MjvScene(self.model, maxgeom=2000)
             self._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
             self._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+            self._scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = int(self.fog)
             self._mjv_camera = mujoco.MjvCamera()
             self._mjv_camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
             self._perturb = mujoco.MjvPerturb()

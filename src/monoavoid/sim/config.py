@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 
-class ActionMode(str, enum.Enum):
+class ActionMode(str, enum.Enum):  # noqa: UP042 - kept: str() of a member is recorded in old sidecars
     """How the environment reads an action."""
 
     VELOCITY = "velocity"  # continuous (forward m/s, lateral m/s, yaw rate rad/s) in the body frame
@@ -42,6 +42,9 @@ def _require_finite(config: object) -> None:
                     _require(math.isfinite(entry), f.name, f"must be finite, got {entry} (entry {i})")
 
 
+LIGHTING_PRESETS = ("daylight", "overcast", "dusk", "random")
+
+
 @dataclass(frozen=True)
 class CourseConfig:
     """The 100 m street with parked cars (paper, "Policy Network" section)."""
@@ -60,9 +63,21 @@ class CourseConfig:
     """Each car's heading is drawn uniformly from [-this, +this] (parked not quite parallel)."""
     altitude_m: float = 0.75
     """Height the drone holds (about half a car's height)."""
+    lighting: str = "daylight"
+    """Light preset: "daylight" (the paper's course), "overcast" (flat, dim sun), "dusk" (low, weak sun, dark
+    ambient), or "random" (one of the three drawn per episode)."""
+    fog_visibility_m: float = 0.0
+    """0: clear air. Otherwise linear fog from the camera to this distance, where it becomes opaque (the camera
+    image only: the true depth map is unchanged)."""
+    name: str = "paper"
+    """The course's name (a course file's stem), written with every output that flew it."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "car_x_m", tuple(float(x) for x in self.car_x_m))
+        _require(self.lighting in LIGHTING_PRESETS, "lighting",
+                 f"must be one of {', '.join(LIGHTING_PRESETS)}, got {self.lighting!r}")
+        _require(isinstance(self.name, str) and bool(self.name), "name",
+                 f"must be a non-empty string, got {self.name!r}")
         _require_finite(self)
         _require(self.length_m > 0, "length_m", f"must be positive, got {self.length_m}")
         _require(
@@ -87,6 +102,8 @@ class CourseConfig:
         )
         _require(self.altitude_m > 0.3, "altitude_m", f"must be > 0.3 (drone radius), got {self.altitude_m}")
         _require(len(self.car_x_m) <= 12, "car_x_m", f"at most 12 cars are modelled, got {len(self.car_x_m)}")
+        _require(self.fog_visibility_m == 0 or self.fog_visibility_m >= 2, "fog_visibility_m",
+                 f"must be 0 (no fog) or >= 2 m, got {self.fog_visibility_m}")
 
 
 @dataclass(frozen=True)
@@ -195,7 +212,8 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """Everything the street-course environment needs; `monoavoid.make_env(**overrides)` builds one."""
+    """Everything the street-course environment needs; `StreetCourseEnv(**overrides)` or a course file
+    (`monoavoid.sim.courses.load_course`) builds one."""
 
     course: CourseConfig = field(default_factory=CourseConfig)
     drone: DroneConfig = field(default_factory=DroneConfig)
@@ -251,6 +269,11 @@ class EnvConfig:
         ``EnvConfig.from_overrides(track_half_width_m=4, collision_penalty=30)`` sets the course's track width
         and the env's penalty. Unknown names raise ValueError listing the valid ones.
         """
+        return cls().with_overrides(**overrides)
+
+    def with_overrides(self, **overrides: object) -> EnvConfig:
+        """This config with flat keyword overrides routed to their components (as `from_overrides`)."""
+        cls = type(self)
         parts: dict[str, dict[str, object]] = {"course": {}, "drone": {}, "camera": {}}
         top: dict[str, Any] = {}
         component_types = {"course": CourseConfig, "drone": DroneConfig, "camera": CameraConfig}
@@ -266,8 +289,8 @@ class EnvConfig:
             else:
                 valid = sorted(top_names | {f.name for t in component_types.values() for f in dataclasses.fields(t)})
                 raise ValueError(f"unknown config field {key!r}; valid fields: {', '.join(valid)}")
-        for part, ctype in component_types.items():
+        for part in component_types:
             if parts[part]:
-                base = top.get(part, ctype())
+                base = top.get(part, getattr(self, part))
                 top[part] = dataclasses.replace(base, **parts[part])
-        return cls(**top)
+        return dataclasses.replace(self, **top)

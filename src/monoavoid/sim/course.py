@@ -8,6 +8,7 @@ moving costs nothing).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import cast
 
@@ -132,7 +133,7 @@ def sample_layout(
         )
         for i in range(n_cars)
     )
-    return CourseLayout(
+    layout = CourseLayout(
         cars=cars,
         street_plan=int(rng.integers(0, n_plans)),
         facade_tint=tuple(_rgb(t) for t in rng.uniform(0.7, 1.0, (n_facades, 3))),
@@ -143,3 +144,18 @@ def sample_layout(
         sun_intensity=float(rng.uniform(0.45, 0.85)),
         ambient=float(rng.uniform(0.25, 0.45)),
     )
+    return _lit(layout, config.lighting, rng)
+
+
+def _lit(layout: CourseLayout, lighting: str, rng: np.random.Generator) -> CourseLayout:
+    """The layout under a light preset. The daylight draws above are mapped, not redrawn, so that a daylight
+    course is the paper's course draw for draw; only "random" draws once more (after everything else)."""
+    if lighting == "random":
+        lighting = ("daylight", "overcast", "dusk")[int(rng.integers(0, 3))]
+    if lighting == "overcast":  # a flat, dim sun; bright sky light
+        return dataclasses.replace(layout, sun_intensity=0.3 * layout.sun_intensity,
+                                   ambient=0.55 + 0.5 * (layout.ambient - 0.25))
+    if lighting == "dusk":  # a low, weak sun (4-12 deg) and dark ambient light
+        return dataclasses.replace(layout, sun_elevation_deg=4 + (layout.sun_elevation_deg - 25) * 8 / 45,
+                                   sun_intensity=0.35 * layout.sun_intensity, ambient=0.3 * layout.ambient)
+    return layout

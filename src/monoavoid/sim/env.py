@@ -34,7 +34,8 @@ Terminated: `completed` (x >= length), `collision` (any contact with a car or sc
 The last step's `info["outcome"]` says which.
 
 ## Arguments
-`config: EnvConfig` or flat keyword overrides of its fields (`collision_penalty=30`, `track_half_width_m=4`),
+`config: EnvConfig`, or `course="dense"` (a shipped course name or a .toml course file, `sim/courses.py`) and/or
+flat keyword overrides of the config's fields (`collision_penalty=30`, `track_half_width_m=4`),
 `render_mode="rgb_array"` for `render()` (camera view beside a chase view), one frame per control step
 (`metadata["render_fps"]` = 1 / control_dt_s); `monoavoid.write_video(frames, "out.mp4")` writes them.
 `reset(options={"car_lateral_m": [...], "car_yaw_deg": [...]})` pins the cars.
@@ -67,6 +68,7 @@ KINEMATICS_BOUND = np.array(
     [50, 20, 20, 20, 100, 100, 100, math.pi, math.pi, math.pi, 50, 50, 50, 2000, 2000, 2000], np.float32
 )
 OUTCOMES = ("completed", "collision", "out_of_bounds", "timeout")
+FOG_RGBA = (0.78, 0.8, 0.82, 1.0)  # a pale grey, near the sky's haze
 
 
 class StreetCourseEnv(gym.Env):
@@ -74,11 +76,14 @@ class StreetCourseEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012 - gymnasium's instance-overridable dict
 
-    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides: Any) -> None:
+    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, course: str | None = None,
+                 **overrides: Any) -> None:
+        if config is not None and (overrides or course is not None):
+            raise ValueError("pass either config=EnvConfig(...) or a course and/or keyword overrides, not both")
         if config is None:
-            config = EnvConfig.from_overrides(**overrides)
-        elif overrides:
-            raise ValueError("pass either config=EnvConfig(...) or keyword overrides, not both")
+            from monoavoid.sim.courses import resolve_course
+
+            config = resolve_course(course).with_overrides(**overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.config = config
@@ -90,7 +95,13 @@ class StreetCourseEnv(gym.Env):
         self.data = mujoco.MjData(self.model)
         self.handles = SceneHandles(self.model, config)
         self.controller = VelocityController(config)
-        self.renderer = CameraRenderer(self.model, config.camera, self.handles.front_camera, self.handles.chase_camera)
+        fog_m = config.course.fog_visibility_m
+        if fog_m > 0:  # linear fog, opaque at fog_m; MuJoCo's fog distances are in units of the model's extent
+            self.model.vis.map.fogstart = 0.1 * fog_m / self.model.stat.extent
+            self.model.vis.map.fogend = fog_m / self.model.stat.extent
+            self.model.vis.rgba.fog[:] = FOG_RGBA
+        self.renderer = CameraRenderer(self.model, config.camera, self.handles.front_camera, self.handles.chase_camera,
+                                       fog=fog_m > 0)
         cam = config.camera
         if config.action_mode is ActionMode.DISCRETE:
             self.action_space: gym.Space = gym.spaces.Discrete(len(PaperAction))

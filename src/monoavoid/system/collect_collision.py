@@ -46,6 +46,8 @@ class CollectCollisionConfig:
     episodes_per_shard: int = 10
     policy_weights: str | None = None
     depth_weights: str | None = None
+    course: str = "paper"
+    """The course flown: a shipped course name or a .toml course file."""
 
     def __post_init__(self) -> None:
         if self.pilot not in PILOTS:
@@ -59,7 +61,7 @@ class CollectCollisionConfig:
     def system(self) -> SystemConfig:
         """The system that flies: the pilot alone (no predictor, no contingency)."""
         return SystemConfig(system=self.pilot, depth=self.depth, policy_weights=self.policy_weights,
-                            depth_weights=self.depth_weights)
+                            depth_weights=self.depth_weights, course=self.course)
 
 
 def fly_and_record(env: Any, pilot: Any, seed: int, key: str) -> dict[str, np.ndarray]:
@@ -121,9 +123,10 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
     wanted: dict[str, Any] = {"version": FORMAT_VERSION, "config": _resolved(config)}
     if path.exists():
         previous = json.loads(path.read_text())
-        for key in ("pilot", "seed", "depth", "episodes_per_shard", "policy_weights", "depth_weights"):
-            if previous.get("config", {}).get(key) != wanted["config"][key]:
-                raise ValueError(f"{out} was collected with {key}={previous.get('config', {}).get(key)!r}, not "
+        previous.setdefault("config", {}).setdefault("course", "paper")  # older folders flew the paper's course
+        for key in ("pilot", "seed", "depth", "episodes_per_shard", "policy_weights", "depth_weights", "course"):
+            if previous["config"].get(key) != wanted["config"][key]:
+                raise ValueError(f"{out} was collected with {key}={previous['config'].get(key)!r}, not "
                                  f"{wanted['config'][key]!r}; resume with the same settings or collect into a new "
                                  "folder")
     tmp = path.with_name(MANIFEST + ".tmp")

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from monoavoid.sim.courses import load_course
 from monoavoid.sim.rollout import rollout
 from monoavoid.system.systems import SystemConfig, make_system
 from monoavoid.system.workers import run_tasks
@@ -104,6 +105,8 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
     return {
         "system": config.system.system,
         "system_config": asdict(config.system),
+        "course": config.system.course,
+        "course_config": load_course(config.system.course).to_dict(),
         "episodes": n,
         "seed": config.seed,
         "completion_rate": rate("completed"),
@@ -156,7 +159,7 @@ def resolved_settings(config: EvaluateConfig) -> dict:
     system["collision_weights"] = (str(weights_path(config.system.collision_weights
                                                     or DEFAULT_PREDICTOR[config.system.nominal]).resolve())
                                    if learned else None)
-    return {"system": system, "seed": config.seed}
+    return {"system": system, "seed": config.seed, "course": load_course(config.system.course).to_dict()}
 
 
 def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> None:
@@ -169,7 +172,7 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
                              "evaluate into a new --csv (or delete this one)")
         saved = json.loads(path.read_text())
         changed = [f"system.{k}" for k in sorted(wanted["system"]) if saved["system"].get(k) != wanted["system"][k]]
-        changed += ["seed"] if saved.get("seed") != wanted["seed"] else []
+        changed += [key for key in ("seed", "course") if saved.get(key) != json.loads(json.dumps(wanted[key]))]
         if changed:
             raise ValueError(f"{csv_path} was flown with other settings ({', '.join(changed)}: "
                              f"{', '.join(f'{saved_value(saved, k)!r}' for k in changed)}); resume with the same "

@@ -15,6 +15,7 @@ from monoavoid.contingency.expert import make_expert
 from monoavoid.contingency.trigger import CorridorTrigger
 from monoavoid.registry import DEFAULT_POLICY, DEFAULT_PREDICTOR
 from monoavoid.sim.config import EnvConfig
+from monoavoid.sim.courses import load_course
 from monoavoid.sim.env import StreetCourseEnv
 from monoavoid.sim.pilots import DepthDodgePilot, StraightPilot
 from monoavoid.sim.rollout import Pilot
@@ -50,6 +51,8 @@ class SystemConfig:
     """Rainbow weights for `rl` and the hybrids (name or path; default: the shipped policy for the depth mode)."""
     collision_weights: str | None = None
     """Collision predictor weights (name or path; default: the shipped one for the nominal pilot)."""
+    course: str = "paper"
+    """The course flown: a shipped course name (`monoavoid.list_courses()`) or a .toml course file."""
 
     def __post_init__(self) -> None:
         if self.system not in SYSTEMS:
@@ -72,7 +75,7 @@ class SystemConfig:
 
 
 def _env(config: SystemConfig, course: EnvConfig | None, render_mode: str | None) -> Any:
-    env = StreetCourseEnv(course, render_mode=render_mode)
+    env = StreetCourseEnv(course or load_course(config.course), render_mode=render_mode)
     if config.depth == "estimated":
         from monoavoid.perception.estimator import with_estimated_depth
 
@@ -110,19 +113,23 @@ def _pilot(config: SystemConfig, env_config: EnvConfig) -> Pilot:
     return HybridPilot(nominal, _trigger(config, env_config, key), contingency, config.threshold)
 
 
-def make_system(name: str | SystemConfig = "hybrid-expert", depth: str | None = None, course: EnvConfig | None = None,
+def make_system(name: str | SystemConfig = "hybrid-expert", depth: str | None = None,
+                course: str | EnvConfig | None = None,
                 render_mode: str | None = None, **options: Any) -> tuple[Any, Pilot]:
     """The env and the pilot of system `name` (one of SYSTEMS), ready for `rollout(env, pilot, seed)`.
 
     Args:
         name: a system name, or a whole SystemConfig (then `depth` and `options` override its fields).
         depth: "estimated" (the depth CNN reads the camera; the paper's system and the default) or "true".
-        course: the EnvConfig of the course, drone and camera (default: the paper's street).
+        course: the course: a shipped name ("dense", `monoavoid.list_courses()`), a .toml course file, or an
+            EnvConfig (default: the config's `course`, the paper's street).
         render_mode: "rgb_array" for `env.render()` frames (camera beside a chase view), or None.
         **options: any other SystemConfig field (expert, trigger, threshold, policy_weights, ...).
     """
     if depth is not None:
         options["depth"] = depth
+    if course is not None and not isinstance(course, EnvConfig):
+        options["course"] = str(course)
     config = replace(name, **options) if isinstance(name, SystemConfig) else SystemConfig(system=name, **options)
-    env = _env(config, course, render_mode)
+    env = _env(config, course if isinstance(course, EnvConfig) else None, render_mode)
     return env, _pilot(config, env.unwrapped.config)

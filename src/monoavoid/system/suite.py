@@ -1,0 +1,130 @@
+"""`monoavoid evaluate-suite`: fly one system on every course of the distribution-shift suite, on the same course
+seeds (paired), through `evaluate` (so each course is resumable and writes the evaluation contract's JSON), then a
+Markdown table and a plot of completion, collision and out of bounds per course, with each course's change
+against the paper's course on the same seeds.
+
+The suite's seeds (SUITE_SEED + i) are used by no training run and by no other table.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from monoavoid.sim.courses import SUITE, course_path
+from monoavoid.system.evaluation import EvaluateConfig, evaluate, json_text
+from monoavoid.system.systems import SystemConfig
+from monoavoid.weights_io import atomic_write_text, git_revision
+
+SUITE_SEED = 30_000_000
+"""First course seed of the suite: training uses seeds below 10,000 (and 5,000,000+ for the policy's greedy
+evaluations), Table 6 10,000+, the depth tests 1,000,000+, the collision tests 3,000,000+, validation 7,000,000+."""
+
+
+@dataclass(frozen=True)
+class SuiteConfig:
+    system: SystemConfig
+    episodes: int = 200
+    seed: int = SUITE_SEED
+    workers: int = 2
+    out_dir: str = "out/suite"
+    courses: tuple[str, ...] = SUITE
+    """Course names or .toml files; the first is the reference the others are compared with (the paper's)."""
+
+    def __post_init__(self) -> None:
+        if not self.courses:
+            raise ValueError("courses must name at least one course")
+        for course in self.courses:
+            course_path(course)  # a missing course is refused before anything flies
+
+
+def _stem(course: str) -> str:
+    return Path(course).stem
+
+
+def _outcomes(csv_path: Path) -> dict[int, str]:
+    with open(csv_path, newline="") as handle:
+        return {int(row["seed"]): row["outcome"] for row in csv.DictReader(handle)}
+
+
+def paired_change(reference: dict[int, str], shifted: dict[int, str],
+                  outcome: str = "completed") -> tuple[float, float]:
+    """Change of the `outcome` rate from the reference course to a shifted one over the seeds both flew, and its
+    standard error from the paired per-seed differences."""
+    seeds = sorted(reference.keys() & shifted.keys())
+    diff = np.array([(shifted[s] == outcome) - (reference[s] == outcome) for s in seeds], float)
+    se = float(diff.std(ddof=1) / math.sqrt(len(diff))) if len(diff) > 1 else float("nan")
+    return float(diff.mean()), se
+
+
+def suite_table(system: str, summaries: dict[str, dict], changes: dict[str, tuple[float, float]]) -> str:
+    def pct(value: float | None) -> str:
+        return "-" if value is None else f"{100 * value:.1f} %"
+
+    lines = [f"| course ({system}) | episodes | completion | change vs paper | collision | out of bounds | timeout | "
+             "completed length |", "|---|---|---|---|---|---|---|---|"]
+    for name, s in summaries.items():
+        change, se = changes.get(name, (0.0, 0.0))
+        length = s["episode_length_mean"]
+        lines.append(f"| {name} | {s['episodes']} | {pct(s['completion_rate'])} | "
+                     f"{'reference' if name == next(iter(summaries)) else f'{100 * change:+.1f} +- {100 * se:.1f}'} | "
+                     f"{pct(s['collision_rate'])} | {pct(s['out_of_bounds_rate'])} | {pct(s['timeout_rate'])} | "
+                     f"{'-' if length is None else f'{length:.1f}'} |")
+    return "\n".join(lines)
+
+
+def plot_suite(system: str, summaries: dict[str, dict], path: Path) -> Path:
+    from monoavoid.figures import pyplot, save_figure
+
+    plt = pyplot()
+    names = list(summaries)
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(names)), 3.6))
+    for k, (key, label, colour) in enumerate((("completion_rate", "completion", "tab:green"),
+                                              ("collision_rate", "collision", "tab:red"),
+                                              ("out_of_bounds_rate", "out of bounds", "tab:orange"))):
+        ax.bar(x + (k - 1) * 0.27, [100 * summaries[n][key] for n in names], 0.27, label=label, color=colour)
+    ax.set_xticks(x, names, rotation=20)
+    ax.set_ylabel("% of courses")
+    ax.set_ylim(0, 100)
+    ax.set_title(f"{system}: the distribution-shift suite ({summaries[names[0]]['episodes']} courses each)")
+    ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    return save_figure(fig, path, dpi=110)
+
+
+def evaluate_suite(config: SuiteConfig, progress: Callable[[str], None] | None = None) -> dict:
+    """Evaluate every course (resuming each from its CSV); write NAME_suite.{md,png,json}; return the summary."""
+    out = Path(config.out_dir)
+    system = config.system.system
+    summaries: dict[str, dict] = {}
+    outcomes: dict[str, dict[int, str]] = {}
+    for course in config.courses:
+        name = _stem(course)
+        if progress:
+            progress(f"{system} on {name}: {config.episodes} courses from seed {config.seed}")
+        stem = out / f"{system}_{name}"
+        summaries[name] = evaluate(EvaluateConfig(system=replace(config.system, course=course),
+                                                  episodes=config.episodes, seed=config.seed, workers=config.workers,
+                                                  csv_path=str(stem.with_suffix(".csv"))), stem.with_suffix(".json"))
+        outcomes[name] = _outcomes(stem.with_suffix(".csv"))
+    reference = _stem(config.courses[0])
+    changes = {name: paired_change(outcomes[reference], outcomes[name]) for name in summaries}
+    table = suite_table(system, summaries, changes)
+    atomic_write_text(out / f"{system}_suite.md", table + "\n")
+    plot = plot_suite(system, summaries, out / f"{system}_suite.png")
+    result = {"system": system, "system_config": asdict(config.system), "episodes": config.episodes,
+              "seed": config.seed, "courses": list(config.courses), "git_revision": git_revision(),
+              "table": table, "plot": str(plot),
+              "per_course": {name: {k: summaries[name][k] for k in (
+                  "completion_rate", "collision_rate", "out_of_bounds_rate", "timeout_rate", "episode_length_mean",
+                  "contingency_activation_rate", "wall_clock_s")} | {"completion_change_vs_reference": changes[name][0],
+                                                                     "completion_change_se": changes[name][1]}
+                  for name in summaries}}
+    atomic_write_text(out / f"{system}_suite.json", json_text(result))
+    return result

@@ -1,0 +1,138 @@
+"""Course files: a TOML spec of the course, drone, camera and env, validated key by key; the shipped suite."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from monoavoid import VELOCITY_ENV_ID
+from monoavoid.cli import main
+from monoavoid.sim.config import EnvConfig
+from monoavoid.sim.courses import SUITE, CourseFileError, list_courses, load_course
+
+USER_COURSE = """
+# a user's street: nine cars, a narrower track, fog, a little odometry noise
+description = "nine cars in fog"
+[course]
+car_x_m = [12, 22, 32, 42, 52, 62, 72, 82, 92]
+track_half_width_m = 4.5
+fog_visibility_m = 35
+[drone]
+max_tilt_deg = 30
+[env]
+kinematics_noise_std = 0.02
+"""
+
+
+def test_every_suite_course_is_shipped_and_the_paper_course_is_the_default():
+    assert set(SUITE) <= set(list_courses()) and SUITE[0] == "paper"
+    assert load_course("paper") == EnvConfig()  # the reference row flies exactly the paper's course
+
+
+def test_a_user_course_file_sets_every_section(tmp_path):
+    path = tmp_path / "my_street.toml"
+    path.write_text(USER_COURSE)
+    config = load_course(path)
+    assert config.course.car_x_m == (12, 22, 32, 42, 52, 62, 72, 82, 92) and config.course.name == "my_street"
+    assert config.course.track_half_width_m == 4.5 and config.course.fog_visibility_m == 35.0
+    assert config.drone.max_tilt_deg == 30 and config.kinematics_noise_std == 0.02
+    assert config.camera == EnvConfig().camera  # what the file leaves out keeps the paper's value
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("[course]\ncar_count = 9", r"\[course\] unknown key 'car_count'; valid: .*car_x_m"),
+    ("[weather]\nrain = 1", r"unknown key 'weather' at the top level"),
+    ("[course]\nlength_m = 'long'", r"\[course\] length_m: expected float, got 'long'"),
+    ("[course]\ncar_x_m = [20, 'x']", r"\[course\] car_x_m: expected"),
+    ("[course]\ntrack_half_width_m = -1", r"\[course\] track_half_width_m: must be positive"),
+    ("[env]\nkinematics_noise_std = nan", r"\[env\] kinematics_noise_std: must be finite"),
+    ("[course]\nlighting = 'noon'", r"\[course\] lighting: must be one of daylight, overcast, dusk, random"),
+    ("[course\nlength_m = 3", r"not valid TOML"),
+    ("[camera]\nwidth_px = 256.5", r"\[camera\] width_px: expected int"),
+])
+def test_an_invalid_course_file_is_one_line_naming_the_key(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(CourseFileError, match=message) as error:
+        load_course(path)
+    assert str(path) in str(error.value) and "\n" not in str(error.value)
+
+
+def test_unknown_course_names_list_the_shipped_ones():
+    with pytest.raises(CourseFileError, match=r"no course named 'moon'; shipped: dense, dusk"):
+        load_course("moon")
+
+
+def test_gym_make_takes_a_course_and_overrides_on_top():
+    env = gym.make(VELOCITY_ENV_ID, course="dense", collision_penalty=30)
+    try:
+        config = env.unwrapped.config
+        assert len(config.course.car_x_m) == 12 and config.course.name == "dense" and config.collision_penalty == 30
+        env.reset(seed=0)
+        assert len(env.unwrapped.layout.cars) == 12
+    finally:
+        env.close()
+
+
+def test_light_presets_keep_the_paper_layout_and_fog_hides_only_the_image():
+    images = {}
+    for course in ("paper", "dusk", "fog"):
+        env = gym.make(VELOCITY_ENV_ID, course=course)
+        try:
+            obs, _ = env.reset(seed=4)
+            images[course] = (obs["image"].astype(float), obs["depth"], env.unwrapped.layout.cars)
+        finally:
+            env.close()
+    paper, dusk, fog = images["paper"], images["dusk"], images["fog"]
+    assert dusk[2] == paper[2] == fog[2]  # the same cars, draw for draw
+    assert dusk[0].mean() < 0.85 * paper[0].mean()  # darker
+    assert np.array_equal(fog[1], paper[1])  # the true depth is unchanged
+    # Fog washes out what is far and leaves what is near: the change per 16x16 block grows with its depth.
+    change = np.abs(fog[0] - paper[0]).mean(axis=2).reshape(9, 16, 16, 16).mean(axis=(1, 3))  # [9, 16]
+    assert change[paper[1] > 20].mean() > 3 * change[paper[1] < 6].mean()
+
+
+def test_evaluate_flies_a_user_course_and_records_it(tmp_path):
+    path = tmp_path / "my_street.toml"
+    path.write_text(USER_COURSE)
+    out = tmp_path / "summary.json"
+    assert main(["evaluate", "--system", "straight", "--depth", "true", "--course", str(path), "--episodes", "2",
+                 "--workers", "1", "--json", str(out)]) == 0
+    summary = json.loads(out.read_text())
+    assert summary["course"] == str(path) and summary["course_config"]["course"]["name"] == "my_street"
+    assert summary["course_config"]["course"]["car_x_m"][0] == 12.0
+
+
+def test_a_bad_course_file_ends_the_command_with_one_line(tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text("[course]\ncar_count = 9\n")
+    assert main(["evaluate", "--system", "straight", "--course", str(path), "--episodes", "1"]) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("monoavoid evaluate: error:")]
+    assert len(errors) == 1 and "car_count" in errors[0] and str(path) in errors[0]
+
+
+@pytest.mark.slow
+def test_demo_flies_a_user_course(tmp_path):
+    path = tmp_path / "my_street.toml"
+    path.write_text(USER_COURSE)
+    assert main(["demo", "--system", "expert-only", "--depth", "true", "--course", str(path), "--out", str(tmp_path),
+                 "--format", "gif"]) == 0
+    summary = json.loads((tmp_path / "demo_expert-only_true_seed0.json").read_text())
+    assert summary["system_config"]["course"] == str(path) and summary["frames"] == summary["steps"]
+
+
+@pytest.mark.slow
+def test_evaluate_suite_writes_a_table_per_course_on_paired_seeds(tmp_path):
+    assert main(["evaluate-suite", "--system", "straight", "--depth", "true", "--episodes", "3", "--workers", "1",
+                 "--courses", "paper", "narrow", "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "straight_suite.json").read_text())
+    assert list(result["per_course"]) == ["paper", "narrow"]
+    assert (tmp_path / "straight_suite.png").stat().st_size > 5_000
+    table = (tmp_path / "straight_suite.md").read_text()
+    assert "| paper | 3 |" in table and "| narrow | 3 |" in table and "reference" in table
+    for name in ("paper", "narrow"):
+        rows = (tmp_path / f"straight_{name}.csv").read_text().splitlines()[1:]
+        assert [row.split(",")[0] for row in rows] == ["30000000", "30000001", "30000002"]  # the same seeds

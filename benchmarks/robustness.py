@@ -64,6 +64,12 @@ def _run(target: str, out: Path, kill_after_s: float | None, kill_worker: bool) 
         if process.returncode != 0:
             raise RuntimeError(f"{target} failed: {err.decode()[-2000:]}")
         return "completed"
+    if kill_worker:
+        # Wait for the workers to exist (the parent checks its settings and weights first), then kill one
+        # `kill_after_s` later: mid-episode or mid-shard, or between two.
+        deadline = time.monotonic() + 60
+        while not _workers_of(process.pid) and process.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
     try:
         process.wait(timeout=kill_after_s)
         return "finished before the kill"
@@ -122,8 +128,8 @@ def check(target: str, kills: int, rng: np.random.Generator, root: Path) -> dict
     interrupted = root / f"{target}_interrupted"
     events = []
     for _ in range(kills):
-        # Within the first seconds of each run (start-up ~3 s, then work), so that every kill lands while work is
-        # left: the resumed runs grow shorter as the data fill up.
+        # Within the first seconds of each run (start-up ~3 s, then work; a worker kill counts from the moment the
+        # workers exist), so that most kills land while work is left: the resumed runs grow shorter as data fill up.
         kill_after = float(rng.uniform(1.0, 9.0))
         worker = HAS_WORKERS[target] and bool(rng.random() < 0.5)
         events.append({"after_s": round(kill_after, 2), "aimed_at": "worker" if worker else "parent",

@@ -28,6 +28,7 @@ def test_demo_of_expert_only_shows_the_contingency_taking_over(tmp_path):
     assert summary["activations"] >= 1  # straight flight meets a car: the predictor hands over at least once
 
 
+@pytest.mark.slow
 def test_benchmark_writes_json(tmp_path):
     out = tmp_path / "bench.json"
     assert main(["benchmark", "--json", str(out), "--steps", "5", "--resets", "12", "--plans", "3", "--predictor-steps", "3",

@@ -95,6 +95,7 @@ def test_light_presets_keep_the_paper_layout_and_fog_hides_only_the_image():
     assert change[paper[1] > 20].mean() > 3 * change[paper[1] < 6].mean()
 
 
+@pytest.mark.slow
 def test_evaluate_flies_a_user_course_and_records_it(tmp_path):
     path = tmp_path / "my_street.toml"
     path.write_text(USER_COURSE)

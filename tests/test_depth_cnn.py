@@ -74,6 +74,7 @@ def test_missing_data_folder_names_the_command(tmp_path):
         load_depth_dataset(tmp_path)
 
 
+@pytest.mark.slow
 def test_training_resumes_and_saved_weights_reload_identically(tmp_path):
     data = tmp_path / "data"
     collect_depth(CollectConfig(frames=60, seed=70, out_dir=str(data), val_every=2, shard_courses=1))

@@ -37,7 +37,7 @@ def test_render_frames_are_rgb_at_the_control_rate():
     assert gym.make(VELOCITY_ENV_ID).metadata["render_fps"] == 10
 
 
-@pytest.mark.parametrize("mode", ["sync", "async"])
+@pytest.mark.parametrize("mode", ["sync", pytest.param("async", marks=pytest.mark.slow)])
 def test_make_vec_steps_two_envs_like_two_single_envs(mode):
     actions = np.array([[0.75, 0.1, 0.0], [0.5, -0.2, 0.0]], np.float32)
     # Async workers are spawned: a GL context does not survive fork() (policy/training.py does the same).

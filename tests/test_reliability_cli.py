@@ -220,3 +220,16 @@ def test_a_nan_depth_estimate_makes_the_hybrid_stop_not_fly_on():
         assert max(forward_mps) <= 0.05, forward_mps
     finally:
         env.close()
+
+
+def test_non_finite_pinned_cars_are_refused_at_reset():
+    from monoavoid.sim.env import StreetCourseEnv
+
+    env = StreetCourseEnv()
+    try:
+        with pytest.raises(ValueError, match=r"reset option car_lateral_m must hold finite numbers"):
+            env.reset(seed=0, options={"car_lateral_m": [0, 1, float("nan"), 0, 0, 0]})
+        with pytest.raises(ValueError, match=r"reset option car_yaw_deg must hold finite numbers"):
+            env.reset(seed=0, options={"car_yaw_deg": [0, 0, 0, 0, 0, float("inf")]})
+    finally:
+        env.close()

@@ -114,6 +114,8 @@ def sample_layout(
     for name, pinned in (("car_lateral_m", car_lateral_m), ("car_yaw_deg", car_yaw_deg)):
         if pinned is not None and len(pinned) != n_cars:
             raise ValueError(f"reset option {name} needs {n_cars} values (one per car), got {len(pinned)}")
+        if pinned is not None and not np.all(np.isfinite(np.asarray(pinned, float))):
+            raise ValueError(f"reset option {name} must hold finite numbers, got {list(pinned)}")
     lateral = rng.uniform(-config.car_lateral_range_m, config.car_lateral_range_m, n_cars)
     yaw = rng.uniform(-config.car_yaw_jitter_deg, config.car_yaw_jitter_deg, n_cars)
     models = rng.integers(0, len(CAR_MODELS), n_cars)

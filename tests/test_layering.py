@@ -1,8 +1,9 @@
 """docs/DESIGN.md's one-way dependencies: sim <- features <- perception <- policy/safety/contingency <- system <- cli.
 
 The components (perception, policy, safety, contingency) import only the simulator, the 160-vector features,
-the weights plumbing (weights_io, registry) and themselves, except that the pilots read depth through perception
-(the depth CNN is their sensor). Only `system` puts components together, and only `cli` sits above it.
+the weights plumbing (weights_io, registry) and themselves. One exception: the policy's trainer builds the depth
+CNN (perception) for training on estimated depth, the depth the policy flies on. Only `system` puts components
+together, and only `cli` sits above it.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ ALLOWED = {
     "perception": {"sim", "features", "perception", *PLUMBING},
     "contingency": {"sim", "features", "contingency", *PLUMBING},
     "policy": {"sim", "features", "perception", "policy", *PLUMBING},
-    "safety": {"sim", "features", "perception", "safety", *PLUMBING},
+    "safety": {"sim", "features", "safety", *PLUMBING},
     "system": {"sim", "features", "perception", "policy", "safety", "contingency", "system", *PLUMBING},
     "registry": {"weights_io"},
     "weights_io": set(),

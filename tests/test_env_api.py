@@ -201,6 +201,13 @@ def test_paper_actions_move_the_drone_the_right_way():
         env.close()
 
 
+def test_the_command_line_and_the_registry_do_not_import_torch():
+    """`monoavoid --help`, argument errors and the registry stay fast: torch (~200 MB) loads with a network."""
+    code = "import monoavoid.cli, monoavoid.registry, sys; monoavoid.registry.list_weights(); print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
 def test_sim_package_does_not_import_torch():
     code = "import monoavoid.sim, monoavoid.sim.rollout, monoavoid.sim.pilots, sys; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

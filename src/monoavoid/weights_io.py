@@ -10,9 +10,10 @@ import json
 import os
 import subprocess
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
+if TYPE_CHECKING:  # torch is imported where tensors are made: the registry and the CLI stay light without it
+    import torch
 
 
 class WeightsError(RuntimeError):
@@ -77,6 +78,8 @@ def load_tensors(path: str | Path, how_to_make: str) -> tuple[dict[str, torch.Te
 
 def optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     """Flatten an optimiser's state into tensors (state) and JSON (param groups)."""
+    import torch
+
     state = optimizer.state_dict()
     tensors = {}
     for index, entry in state["state"].items():

@@ -155,6 +155,7 @@ def test_weights_holding_nan_are_refused_on_load(tmp_path):
         load_weights(path)
 
 
+@pytest.mark.slow
 def test_collect_collision_with_bad_policy_weights_ends_fast(tmp_path):
     weights = tmp_path / "policy.safetensors"
     weights.write_bytes(b"")

@@ -12,34 +12,19 @@ import pytest
 
 from monoavoid.contingency.astar import AStarPlanner, Stage, occupancy
 from monoavoid.contingency.expert import ImprovedExpert, PaperExpert, choose_side
-from monoavoid.contingency.geometry import CameraGeometry, corridor_blocked, middle_row_depth
+from monoavoid.contingency.geometry import corridor_blocked, middle_row_depth
 from monoavoid.contingency.trigger import CorridorTrigger
 from monoavoid.sim.actions import velocity_action
-from monoavoid.sim.config import EnvConfig
 from monoavoid.sim.env import StreetCourseEnv
 from monoavoid.sim.pilots import DepthDodgePilot
 from monoavoid.sim.wrappers import DepthEstimate, VectorDepthEstimate
 
 from .conftest import CLEAR_CARS
+from .synthetic import GEOMETRY, depth_map, obs_for
 
-GEOMETRY = CameraGeometry.from_config(EnvConfig())
 HOVER = velocity_action(0.0, 0.0, 0.0)
 AHEAD = range(6, 10)  # the four columns straight ahead
 NON_FINITE = {"nan": float("nan"), "inf": float("inf")}
-
-
-def depth_map(columns=(), distance=6.0, rows=(3, 4, 5)):
-    """A 9x16 map, 30 m everywhere but `distance` in the given columns of the given rows (test_contingency's)."""
-    depth = np.full((9, 16), 30.0, np.float32)
-    for r in rows:
-        depth[r, list(columns)] = distance
-    return depth
-
-
-def obs_for(depth, y=0.0, vx=0.0, yaw=0.0):
-    kin = np.zeros(16, np.float32)
-    kin[0], kin[1], kin[9] = y, vx, yaw
-    return {"depth": depth, "kinematics": kin}
 
 
 # ---------------------------------------------------------------------------- non-finite depth = 0 m obstacle

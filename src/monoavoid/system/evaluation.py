@@ -175,12 +175,12 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
         changed += [key for key in ("seed", "course") if saved.get(key) != json.loads(json.dumps(wanted[key]))]
         if changed:
             raise ValueError(f"{csv_path} was flown with other settings ({', '.join(changed)}: "
-                             f"{', '.join(f'{saved_value(saved, k)!r}' for k in changed)}); resume with the same "
+                             f"{', '.join(f'{_saved_value(saved, k)!r}' for k in changed)}); resume with the same "
                              "settings or evaluate into a new --csv")
     atomic_write_text(path, json.dumps(wanted, indent=2))
 
 
-def saved_value(saved: dict, key: str) -> object:
+def _saved_value(saved: dict, key: str) -> object:
     section, _, name = key.partition(".")
     return saved[section].get(name) if name else saved.get(section)
 

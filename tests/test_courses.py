@@ -43,7 +43,7 @@ def test_a_user_course_file_sets_every_section(tmp_path):
 
 
 @pytest.mark.parametrize(("text", "message"), [
-    ("[course]\ncar_count = 9", r"\[course\] unknown key 'car_count'; valid: .*car_x_m"),
+    ("[course]\ncars = 9", r"\[course\] unknown key 'cars'; valid: .*car_x_m"),
     ("[weather]\nrain = 1", r"unknown key 'weather' at the top level"),
     ("[course]\nlength_m = 'long'", r"\[course\] length_m: expected float, got 'long'"),
     ("[course]\ncar_x_m = [20, 'x']", r"\[course\] car_x_m: expected"),
@@ -52,6 +52,15 @@ def test_a_user_course_file_sets_every_section(tmp_path):
     ("[course]\nlighting = 'noon'", r"\[course\] lighting: must be one of daylight, overcast, dusk, random"),
     ("[course\nlength_m = 3", r"not valid TOML"),
     ("[camera]\nwidth_px = 256.5", r"\[camera\] width_px: expected int"),
+    ("[course]\nprop_kinds = ['post', 'tank']", r"\[course\] prop_kinds: unknown kind \['tank'\]"),
+    ("[course]\nprop_count = [3, 1]\nprop_kinds = ['bin']", r"\[course\] prop_count: must be \(lo, hi\)"),
+    ("[course]\nprop_count = [1, 2]", r"\[course\] prop_kinds: prop_count \[1, 2\] draws props"),
+    ("[course]\ncar_count = [2, 9]", r"\[course\] car_count: hi must not exceed the 6 cars"),
+    ("[course]\nfixed_props = [{kind = 'van', x_m = 50, y_m = 9}]", r"\[course\] fixed_props: entry 0: must stand"),
+    ("[course]\nfixed_props = [{kind = 'van', x = 50, y_m = 0}]", r"\[course\] fixed_props: entry 0: unknown key"),
+    ("[course]\nfixed_props = ['van']", r"\[course\] fixed_props: expected a list of tables"),
+    ("[course]\nfog_probability = 0.5", r"\[course\] fog_visibility_range_m: fog_probability > 0 needs"),
+    ("[course]\ntrack_half_width_range_m = [3, 7]", r"\[course\] track_half_width_range_m: must lie in"),
 ])
 def test_an_invalid_course_file_is_one_line_naming_the_key(tmp_path, text, message):
     path = tmp_path / "bad.toml"
@@ -62,7 +71,7 @@ def test_an_invalid_course_file_is_one_line_naming_the_key(tmp_path, text, messa
 
 
 def test_unknown_course_names_list_the_shipped_ones():
-    with pytest.raises(CourseFileError, match=r"no course named 'moon'; shipped: dense, dusk"):
+    with pytest.raises(CourseFileError, match=r"no course named 'moon'; shipped: clutter, dense, dusk"):
         load_course("moon")
 
 
@@ -109,10 +118,10 @@ def test_evaluate_flies_a_user_course_and_records_it(tmp_path):
 
 def test_a_bad_course_file_ends_the_command_with_one_line(tmp_path, capsys):
     path = tmp_path / "bad.toml"
-    path.write_text("[course]\ncar_count = 9\n")
+    path.write_text("[course]\ncars = 9\n")
     assert main(["evaluate", "--system", "straight", "--course", str(path), "--episodes", "1"]) == 2
     errors = [line for line in capsys.readouterr().err.splitlines() if line.startswith("monoavoid evaluate: error:")]
-    assert len(errors) == 1 and "car_count" in errors[0] and str(path) in errors[0]
+    assert len(errors) == 1 and "cars" in errors[0] and str(path) in errors[0]
 
 
 @pytest.mark.slow

@@ -50,7 +50,7 @@ def test_discovery_covers_every_component():
 def _bad_value(cls: type, name: str, bad: float) -> object:
     default = getattr(cls(), name)
     if isinstance(default, tuple):
-        values = list(default)
+        values = list(default) or [1.0, 2.0]  # an empty default range: a valid (lo, hi) to spoil
         values[len(values) // 2] = bad  # one bad entry in an otherwise valid sequence
         return tuple(values)
     return bad

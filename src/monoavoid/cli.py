@@ -56,7 +56,8 @@ def _collect_depth(args: argparse.Namespace) -> int:
 def _train_depth(args: argparse.Namespace) -> int:
     from monoavoid.perception.training import TrainDepthConfig, train_depth
 
-    config = TrainDepthConfig(data_dir=args.data, out_dir=args.out, epochs=args.epochs, batch_size=args.batch_size,
+    config = TrainDepthConfig(data_dir=args.data[0], more_data_dirs=tuple(args.data[1:]), out_dir=args.out,
+                              init_weights=args.init, epochs=args.epochs, batch_size=args.batch_size,
                               learning_rate=args.lr, patience=args.patience, frames_in=args.frames_in,
                               seed=args.seed, threads=args.threads, bf16=not args.fp32)
     summary = train_depth(config, progress=print)
@@ -383,7 +384,10 @@ def _add_depth_commands(sub) -> None:
     collect.set_defaults(func=_collect_depth)
 
     train = sub.add_parser("train-depth", help="train the depth CNN (resumes from --out/checkpoint.safetensors)")
-    train.add_argument("--data", default="data/depth", help="folder written by collect-depth")
+    train.add_argument("--data", nargs="+", default=["data/depth"],
+                       help="folder(s) written by collect-depth, trained on together")
+    train.add_argument("--init", default=None, help="start from these depth weights (fine-tune), e.g. "
+                       "src/monoavoid/weights/depth.safetensors")
     train.add_argument("--out", default="runs/depth", help="run folder: checkpoints, best.safetensors, tensorboard/")
     train.add_argument("--epochs", type=int, default=30)
     train.add_argument("--batch-size", type=int, default=32)

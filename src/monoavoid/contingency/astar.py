@@ -32,6 +32,7 @@ from monoavoid.contingency.base import (
     hover_on_bad_kinematics,
     kinematics_finite,
     speed,
+    track_half_width,
 )
 from monoavoid.contingency.geometry import OBSTACLE_RANGE_M, CameraGeometry, middle_row_depth
 from monoavoid.sim.actions import velocity_action
@@ -216,6 +217,7 @@ class AStarPlanner:
         self.config = config or EnvConfig()
         self.depth_key = depth_key
         self.geometry = CameraGeometry.from_config(self.config)
+        self.track_m = self.config.course.track_half_width_m
         self.inflate_m = self.config.drone.collision_radius_m + CLEARANCE_M if inflate_m is None else inflate_m
         self.speed_mps = speed_mps
         self.yaw_rate_rps = yaw_rate_rps
@@ -229,6 +231,7 @@ class AStarPlanner:
         return self.stage is Stage.DONE
 
     def start(self, obs: dict[str, np.ndarray]) -> None:
+        self.track_m = track_half_width(obs, self.config.course.track_half_width_m)
         self.stage = Stage.STOPPING
         self.activations += 1
         self.steps = 0
@@ -252,7 +255,7 @@ class AStarPlanner:
         if not occupancy(depth).any():
             return Plan("no_obstacles", origin=(self.x_m, y))
         squares = obstacle_squares(depth, self.geometry, yaw, y)
-        path, rect_depth = plan_path(squares, y, yaw, self.config.course.track_half_width_m, self.inflate_m)
+        path, rect_depth = plan_path(squares, y, yaw, self.track_m, self.inflate_m)
         return Plan("path" if path is not None else "no_path", squares, path, rect_depth, (self.x_m, y))
 
     def _plan(self, obs: dict[str, np.ndarray]) -> None:
@@ -332,7 +335,7 @@ class AStarPlanner:
         if self.stage is Stage.FORWARD:
             x0, y0 = self.forward_start
             travelled = math.hypot(self.x_m - x0, y - y0)
-            near_boundary = abs(y) >= self.config.course.track_half_width_m - 0.5 and abs(self.forward_yaw) > 1e-3
+            near_boundary = abs(y) >= self.track_m - 0.5 and abs(self.forward_yaw) > 1e-3
             if travelled >= self.goal_x or near_boundary:
                 self.target_yaw = self.home_yaw
                 self.stage = Stage.RESTORE

@@ -47,6 +47,16 @@ def hold_still() -> np.ndarray:
     return velocity_action(0.0, 0.0, 0.0)
 
 
+def track_half_width(obs: dict[str, np.ndarray], default_m: float) -> float:
+    """The episode's track half width from the observation (a course can draw it per episode), else `default_m`
+    (the configured course's: an observation from before the key existed, or a hand-made one)."""
+    if "track_half_width" in obs:
+        value = float(np.asarray(obs["track_half_width"]).reshape(-1)[0])
+        if math.isfinite(value) and value > 0:
+            return value
+    return default_m
+
+
 def kinematics_finite(obs: dict[str, np.ndarray]) -> bool:
     """Whether every entry of the observation's kinematics vector is finite."""
     return bool(np.all(np.isfinite(np.asarray(obs["kinematics"], np.float64))))

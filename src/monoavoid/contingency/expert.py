@@ -26,6 +26,7 @@ from monoavoid.contingency.base import (
     hover_on_bad_kinematics,
     kinematics_finite,
     speed,
+    track_half_width,
 )
 from monoavoid.contingency.geometry import OBSTACLE_RANGE_M, CameraGeometry, corridor_blocked, middle_row_depth
 from monoavoid.sim.config import EnvConfig
@@ -60,7 +61,9 @@ class PaperExpert:
         self.config = config or EnvConfig()
         self.depth_key = depth_key
         self.lateral_mps = lateral_mps
-        self.target_abs_y = self.config.course.track_half_width_m - boundary_margin_m
+        self.boundary_margin_m = boundary_margin_m
+        self.track_m = self.config.course.track_half_width_m
+        self.target_abs_y = self.track_m - boundary_margin_m
         self.phase = Phase.DONE
         self.side = 0
         self.steps = 0
@@ -70,6 +73,8 @@ class PaperExpert:
         return self.phase is Phase.DONE
 
     def start(self, obs: dict[str, np.ndarray]) -> None:
+        self.track_m = track_half_width(obs, self.config.course.track_half_width_m)
+        self.target_abs_y = self.track_m - self.boundary_margin_m
         self.phase = Phase.STOPPING
         self.side = 0
         self.steps = 0
@@ -275,7 +280,7 @@ class ImprovedExpert(PaperExpert):
                 self.phase = Phase.DONE
             else:
                 # Hold the passing line (kept 0.4 m inside the track: velocity lag drifts a drone on the edge out).
-                limit = self.config.course.track_half_width_m - 0.4
+                limit = self.track_m - 0.4
                 line = float(np.clip(self.clear_at_y + self.side * self.clear_margin_m, -limit, limit))
                 return fly_world(3.0, float(np.clip(1.5 * (line - y), -0.5, 0.5)), yaw, yaw_rate=-yaw)
         return hold_still()

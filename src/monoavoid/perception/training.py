@@ -3,6 +3,7 @@ each epoch, TensorBoard curves, resumable checkpoints and early stopping on the 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -35,7 +36,11 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class TrainDepthConfig:
     data_dir: str = "data/depth"
+    more_data_dirs: tuple[str, ...] = ()
+    """Further collect-depth folders trained on with data_dir (e.g. the paper's course and the mix family)."""
     out_dir: str = "runs/depth"
+    init_weights: str | None = None
+    """Start from these depth weights (fine-tuning) instead of a fresh initialisation."""
     epochs: int = 30
     batch_size: int = 32
     learning_rate: float = 1e-3
@@ -57,6 +62,21 @@ class TrainDepthConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not self.learning_rate > 0:
             raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
+
+
+def load_depth_datasets(data_dirs: list[str]) -> DepthDataset:
+    """Several collections as one data set (their course seeds must not overlap: the split is by course)."""
+    parts = [load_depth_dataset(d) for d in data_dirs]
+    seeds = [set(np.unique(p.course_seed).tolist()) for p in parts]
+    for i in range(len(parts)):
+        for j in range(i):
+            if seeds[i] & seeds[j]:
+                raise ValueError(f"{data_dirs[j]} and {data_dirs[i]} share course seeds; collect one of them with "
+                                 "another --seed")
+    if len(parts) == 1:
+        return parts[0]
+    return DepthDataset(**{f.name: np.concatenate([getattr(p, f.name) for p in parts])
+                           for f in dataclasses.fields(DepthDataset)})
 
 
 def history_indices(data: DepthDataset, frames_in: int) -> np.ndarray:
@@ -111,7 +131,7 @@ def train_depth(config: TrainDepthConfig, progress: Callable[[str], None] | None
     torch.manual_seed(config.seed)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    data = load_depth_dataset(config.data_dir)
+    data = load_depth_datasets([config.data_dir, *config.more_data_dirs])
     train_idx = np.flatnonzero(~data.is_val)
     val_idx = np.flatnonzero(data.is_val)
     if not len(train_idx) or not len(val_idx):
@@ -124,6 +144,9 @@ def train_depth(config: TrainDepthConfig, progress: Callable[[str], None] | None
 
     # torch's stub of Module.to lacks the memory_format keyword that Module.to accepts
     net = DepthNet(config.frames_in).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+    if config.init_weights is not None:
+        initial, _ = load_tensors(config.init_weights, "monoavoid train-depth (a run's best.safetensors)")
+        net.load_state_dict({k[4:] if k.startswith("net.") else k: v for k, v in initial.items()})
     optimizer = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=config.epochs,
                                                            eta_min=0.05 * config.learning_rate)
@@ -209,6 +232,18 @@ def train_depth(config: TrainDepthConfig, progress: Callable[[str], None] | None
     return summary
 
 
+def _data_entry(data_dir: Path) -> dict:
+    """What a sidecar says about one collect-depth folder: frames, courses, seeds, course and the command."""
+    manifest = json.loads((data_dir / "manifest.json").read_text()) if (data_dir / "manifest.json").exists() else {}
+    collected = manifest.get("config", {})
+    course = collected.get("course", "paper")
+    course_name = course.get("course", {}).get("name", "paper") if isinstance(course, dict) else course
+    return {"frames": manifest.get("frames"), "courses": manifest.get("next_course"),
+            "first_course_seed": collected.get("seed"), "course": course_name,
+            "collect_command": f"monoavoid collect-depth --frames {manifest.get('frames')} --seed "
+                               f"{collected.get('seed')} --out {data_dir} --course {course_name}"}
+
+
 def export_depth_weights(run_dir: str | Path, dest: str | Path, eval_json: str | Path | None = None,
                          data_dir: str | Path | None = None) -> Path:
     """Copy a run's best weights to `dest` with a sidecar: config, data seeds and sizes, epochs, wall-clock,
@@ -219,10 +254,9 @@ def export_depth_weights(run_dir: str | Path, dest: str | Path, eval_json: str |
     tensors, best_meta = load_tensors(run_dir / "best.safetensors", f"monoavoid train-depth --out {run_dir}")
     summary = json.loads((run_dir / "summary.json").read_text()) if (run_dir / "summary.json").exists() else {}
     checkpoint_meta = json.loads((run_dir / "checkpoint.json").read_text())
-    manifest = {}
-    data_dir = Path(data_dir or best_meta["config"]["data_dir"])
-    if (data_dir / "manifest.json").exists():
-        manifest = json.loads((data_dir / "manifest.json").read_text())
+    data_dirs = [Path(data_dir)] if data_dir else [Path(best_meta["config"]["data_dir"]),
+                                                  *map(Path, best_meta["config"].get("more_data_dirs", ()))]
+    data = [_data_entry(d) for d in data_dirs]
     sidecar = {
         "model": "DepthNet (paper Table 1)",
         "config": best_meta["config"],
@@ -232,10 +266,8 @@ def export_depth_weights(run_dir: str | Path, dest: str | Path, eval_json: str |
         "epochs_run": checkpoint_meta["state"]["epoch"],
         "wall_clock_s": checkpoint_meta["state"]["wall_s"],
         "validation_metrics": best_meta["val_metrics"],
-        "data": {"frames": manifest.get("frames"), "courses": manifest.get("next_course"),
-                 "first_course_seed": manifest.get("config", {}).get("seed"),
-                 "collect_command": f"monoavoid collect-depth --frames {manifest.get('frames')} "
-                                    f"--seed {manifest.get('config', {}).get('seed')} --out {data_dir}"},
+        "data": data[0] if len(data) == 1 else data,
+        "init_weights": best_meta["config"].get("init_weights"),
         "train_frames": summary.get("train_frames"),
         "val_frames": summary.get("val_frames"),
         "history": checkpoint_meta["state"]["history"],

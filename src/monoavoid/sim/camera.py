@@ -70,6 +70,7 @@ class CameraRenderer:
         """`fog`: render the model's fog (`model.vis.map.fogstart/fogend`, set by the env from the course)."""
         self.model = model
         self.fog = fog
+        self.fog_on = fog
         self.camera = camera
         self.front_id = front_id
         self.chase_id = chase_id
@@ -80,6 +81,12 @@ class CameraRenderer:
         extent = model.stat.extent
         self.near_m = model.vis.map.znear * extent
         self.far_m = model.vis.map.zfar * extent
+
+    def set_fog(self, on: bool) -> None:
+        """Render the model's fog from the next frame on (a renderer made with fog=False never does)."""
+        self.fog_on = bool(on) and self.fog
+        if self._context is not None:
+            self._scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = int(self.fog_on)
 
     def _activate(self) -> None:
         global _current_context
@@ -93,7 +100,7 @@ class CameraRenderer:
             self._scene = mujoco.MjvScene(self.model, maxgeom=2000)
             self._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
             self._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-            self._scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = int(self.fog)
+            self._scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = int(self.fog_on)
             self._mjv_camera = mujoco.MjvCamera()
             self._mjv_camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
             self._perturb = mujoco.MjvPerturb()

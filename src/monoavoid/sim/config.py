@@ -71,6 +71,31 @@ class CourseConfig:
     image only: the true depth map is unchanged)."""
     name: str = "paper"
     """The course's name (a course file's stem), written with every output that flew it."""
+    # ---- per-episode draws beyond the paper's (all off by default: the paper's course draws nothing more) ----
+    car_count: tuple[int, ...] = ()
+    """() keeps every car of car_x_m. (lo, hi): each episode parks a random lo..hi of them (a subset of car_x_m,
+    drawn per episode), so one course spans several densities."""
+    prop_kinds: tuple[str, ...] = ()
+    """Obstacle kinds drawn besides the cars, each prop's kind uniformly among these: "post", "bin", "person",
+    "van", "truck" (docs/courses.md gives their sizes)."""
+    prop_count: tuple[int, ...] = (0, 0)
+    """(lo, hi): each episode draws lo..hi props of prop_kinds (fewer when no free gap is left on the street)."""
+    prop_lateral_range_m: float = 3.5
+    """A drawn prop's lateral centre is drawn from [-this, +this] (a van or truck is kept inside the track)."""
+    min_gap_m: float = 2.0
+    """Clear distance along the street between a drawn prop and every other obstacle (car or prop)."""
+    moving_fraction: float = 0.0
+    """Probability that a drawn person crosses the street or a drawn van pulls out as the drone comes near."""
+    fixed_props: tuple[tuple[Any, ...], ...] = ()
+    """Props placed by hand: (kind, x_m, y_m) or (kind, x_m, y_m, moving); a course file writes them as
+    `fixed_props = [{kind = "truck", x_m = 40, y_m = -1.5}, ...]`."""
+    track_half_width_range_m: tuple[float, ...] = ()
+    """() keeps track_half_width_m. (lo, hi): each episode's track half width is drawn from [lo, hi] (the
+    observation's `track_half_width` says which); hi must not exceed road_half_width_m."""
+    fog_probability: float = 0.0
+    """Probability that an episode is foggy, its visibility drawn from fog_visibility_range_m."""
+    fog_visibility_range_m: tuple[float, ...] = ()
+    """(lo, hi) visibility of a foggy episode (with fog_probability > 0)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "car_x_m", tuple(float(x) for x in self.car_x_m))
@@ -104,6 +129,73 @@ class CourseConfig:
         _require(len(self.car_x_m) <= 12, "car_x_m", f"at most 12 cars are modelled, got {len(self.car_x_m)}")
         _require(self.fog_visibility_m == 0 or self.fog_visibility_m >= 2, "fog_visibility_m",
                  f"must be 0 (no fog) or >= 2 m, got {self.fog_visibility_m}")
+        self._check_draws()
+
+    def _check_draws(self) -> None:
+        """The per-episode draws beyond the paper's: ranges ordered, kinds known, fixed props on the track."""
+        from monoavoid.sim.course import PROP_KINDS  # the kinds live with the layout code that places them
+
+        for name in ("car_count", "prop_count", "track_half_width_range_m", "fog_visibility_range_m"):
+            value = getattr(self, name)
+            empty_ok = name != "prop_count"
+            _require((empty_ok and len(value) == 0) or (len(value) == 2 and 0 <= value[0] <= value[1]), name,
+                     f"must be {'() or ' if empty_ok else ''}(lo, hi) with 0 <= lo <= hi, got {list(value)}")
+        object.__setattr__(self, "car_count", tuple(int(v) for v in self.car_count))
+        object.__setattr__(self, "prop_count", tuple(int(v) for v in self.prop_count))
+        if self.car_count:
+            _require(self.car_count[1] <= len(self.car_x_m), "car_count",
+                     f"hi must not exceed the {len(self.car_x_m)} cars of car_x_m, got {list(self.car_count)}")
+        unknown = [k for k in self.prop_kinds if k not in PROP_KINDS]
+        _require(not unknown, "prop_kinds", f"unknown kind {unknown[:1]}; valid: {', '.join(PROP_KINDS)}")
+        _require(bool(self.prop_kinds) or self.prop_count[1] == 0, "prop_kinds",
+                 f"prop_count {list(self.prop_count)} draws props: name their kinds")
+        _require(self.prop_count[1] <= 12, "prop_count", f"at most 12 drawn props, got {list(self.prop_count)}")
+        _require(0 <= self.prop_lateral_range_m <= self.track_half_width_m, "prop_lateral_range_m",
+                 f"must lie in [0, track_half_width_m], got {self.prop_lateral_range_m}")
+        _require(self.min_gap_m >= 0, "min_gap_m", f"must be >= 0, got {self.min_gap_m}")
+        for name in ("moving_fraction", "fog_probability"):
+            _require(0 <= getattr(self, name) <= 1, name, f"must lie in [0, 1], got {getattr(self, name)}")
+        if self.track_half_width_range_m:
+            lo, hi = self.track_half_width_range_m
+            _require(lo > 0 and hi <= self.road_half_width_m, "track_half_width_range_m",
+                     f"must lie in (0, road_half_width_m = {self.road_half_width_m}], got [{lo}, {hi}]")
+            _require(self.car_lateral_range_m <= lo, "car_lateral_range_m",
+                     f"must be <= the narrowest track ({lo}), got {self.car_lateral_range_m}")
+        if self.fog_probability > 0:
+            _require(len(self.fog_visibility_range_m) == 2 and self.fog_visibility_range_m[0] >= 2,
+                     "fog_visibility_range_m", f"fog_probability > 0 needs (lo, hi) with lo >= 2 m, got "
+                     f"{list(self.fog_visibility_range_m)}")
+        fixed = []
+        for i, prop in enumerate(self.fixed_props):
+            entry = tuple(prop.values()) if isinstance(prop, dict) else tuple(prop)
+            if isinstance(prop, dict):
+                extra = sorted(set(prop) - {"kind", "x_m", "y_m", "moving"})
+                _require(not extra, "fixed_props", f"entry {i}: unknown key {extra[:1]}; valid: kind, x_m, y_m, moving")
+                entry = (prop.get("kind"), prop.get("x_m"), prop.get("y_m"), bool(prop.get("moving", False)))
+            _require(len(entry) in (3, 4) and entry[0] in PROP_KINDS, "fixed_props",
+                     f"entry {i} must be (kind, x_m, y_m[, moving]) with kind one of {', '.join(PROP_KINDS)}, "
+                     f"got {list(entry)}")
+            numbers_ok = all(isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+                             for v in entry[1:3])
+            _require(numbers_ok, "fixed_props", f"entry {i}: x_m and y_m must be finite numbers, got {list(entry)}")
+            x, y = float(entry[1]), float(entry[2])
+            _require(0 < x < self.length_m and abs(y) <= self.track_half_width_m, "fixed_props",
+                     f"entry {i}: must stand on the track (0 < x_m < {self.length_m}, |y_m| <= "
+                     f"{self.track_half_width_m}), got x_m = {x}, y_m = {y}")
+            fixed.append((str(entry[0]), x, y, bool(entry[3]) if len(entry) == 4 else False))
+        for kind, spec in PROP_KINDS.items():
+            count = sum(f[0] == kind for f in fixed)
+            _require(count <= spec.pool, "fixed_props", f"at most {spec.pool} of kind {kind!r}, got {count}")
+        object.__setattr__(self, "fixed_props", tuple(fixed))
+
+    @property
+    def max_track_half_width_m(self) -> float:
+        """The widest track an episode of this course can have."""
+        return self.track_half_width_range_m[1] if self.track_half_width_range_m else self.track_half_width_m
+
+    @property
+    def fog_possible(self) -> bool:
+        return self.fog_visibility_m > 0 or self.fog_probability > 0
 
 
 @dataclass(frozen=True)

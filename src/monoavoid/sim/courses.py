@@ -26,7 +26,8 @@ from monoavoid.sim.config import CameraConfig, CourseConfig, DroneConfig, EnvCon
 SHIPPED_DIR = Path(str(resources.files("monoavoid") / "courses"))
 SECTIONS: dict[str, type] = {"course": CourseConfig, "drone": DroneConfig, "camera": CameraConfig, "env": EnvConfig}
 TOP_LEVEL = ("description",)
-SUITE = ("paper", "dense", "narrow", "long", "noisy-odometry", "overcast", "dusk", "fog")
+SUITE = ("paper", "dense", "narrow", "long", "obstacles", "clutter", "moving", "noisy-odometry", "overcast", "dusk",
+         "fog")
 """The distribution-shift suite, in table order: the paper's course, then one shift along one axis each."""
 
 
@@ -73,10 +74,22 @@ def _checked(where: str, key: str, value: Any, hint: Any) -> Any:
     elif text.startswith("tuple[float"):
         ok = isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
         value = tuple(float(v) for v in value) if ok else value
+    elif text.startswith("tuple[int"):
+        ok = isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+        value = tuple(value) if ok else value
+    elif text.startswith("tuple[str"):
+        ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
+        value = tuple(value) if ok else value
+    elif text.startswith("tuple[tuple"):  # fixed_props: a list of tables, checked entry by entry by the config
+        ok = isinstance(value, list) and all(isinstance(v, dict) for v in value)
+        value = tuple(value) if ok else value
     else:  # str and str-valued enums
         ok = isinstance(value, str)
     if not ok:
         kind = getattr(hint, "__name__", text)
+        if text.startswith("tuple["):
+            kind = {"float": "a list of numbers", "int": "a list of integers", "str": "a list of strings",
+                    "tuple": "a list of tables"}[text[6:].split(",")[0].split("[")[0].rstrip("]")]
         raise CourseFileError(f"{where} {key}: expected {kind}, got {value!r} ({type(value).__name__})")
     return value
 

@@ -20,6 +20,8 @@ Dict:
   yaw rate, their angular accelerations). Position, velocity and acceleration are in the world frame
   (acceleration = mean over the last control step); angles are ZYX Euler (radians, pitch positive nose-down);
   rates and angular accelerations are body-frame (rad/s, rad/s^2).
+- `track_half_width` float32 (1,): this episode's track half width, metres (fixed by most courses; drawn per
+  episode by a course with `track_half_width_range_m`): with p_y it says where the edges are.
 
 ## Rewards
 `x_t - x_{t-1}` (forward progress, metres) while flying; `-collision_penalty` (lambda) on collision or out of bounds.
@@ -29,9 +31,9 @@ x = 0, y = 0, at the course altitude, level, at rest, heading down the street.
 
 ## Episode End
 Terminated: `completed` (x >= length), `collision` (any contact with a car or scenery), `out_of_bounds`
-(|y| > track half width). Truncated: `timeout` after `max_nominal_steps` steps flown by the nominal pilot
-(steps flown while `set_contingency_active(True)` do not count) or `max_total_steps` steps in all.
-The last step's `info["outcome"]` says which.
+(|y| > the episode's track half width). Truncated: `timeout` after `max_nominal_steps` steps flown by the
+nominal pilot (steps flown while `set_contingency_active(True)` do not count) or `max_total_steps` steps in all.
+The last step's `info["outcome"]` says which. Props that move (course files) move at the start of each step.
 
 ## Arguments
 `config: EnvConfig`, or `course="dense"` (a shipped course name or a .toml course file, `sim/courses.py`) and/or
@@ -58,7 +60,7 @@ from monoavoid.sim.camera import CameraRenderer, min_pool
 from monoavoid.sim.config import ActionMode, EnvConfig
 from monoavoid.sim.course import CourseLayout, sample_layout
 from monoavoid.sim.quadrotor import VelocityController, quat_to_euler
-from monoavoid.sim.scene import SceneHandles, apply_layout, build_scene_xml
+from monoavoid.sim.scene import SceneHandles, apply_layout, build_scene_xml, move_props
 
 KINEMATICS_NAMES = (
     "p_y", "v_x", "v_y", "v_z", "a_x", "a_y", "a_z", "roll", "pitch", "yaw",
@@ -95,13 +97,9 @@ class StreetCourseEnv(gym.Env):
         self.data = mujoco.MjData(self.model)
         self.handles = SceneHandles(self.model, config)
         self.controller = VelocityController(config)
-        fog_m = config.course.fog_visibility_m
-        if fog_m > 0:  # linear fog, opaque at fog_m; MuJoCo's fog distances are in units of the model's extent
-            self.model.vis.map.fogstart = 0.1 * fog_m / self.model.stat.extent
-            self.model.vis.map.fogend = fog_m / self.model.stat.extent
-            self.model.vis.rgba.fog[:] = FOG_RGBA
+        self.model.vis.rgba.fog[:] = FOG_RGBA
         self.renderer = CameraRenderer(self.model, config.camera, self.handles.front_camera, self.handles.chase_camera,
-                                       fog=fog_m > 0)
+                                       fog=config.course.fog_possible)
         cam = config.camera
         if config.action_mode is ActionMode.DISCRETE:
             self.action_space: gym.Space = gym.spaces.Discrete(len(PaperAction))
@@ -112,9 +110,12 @@ class StreetCourseEnv(gym.Env):
                 "image": gym.spaces.Box(0, 255, (cam.height_px, cam.width_px, 3), np.uint8),
                 "depth": gym.spaces.Box(0.0, cam.max_depth_m, cam.depth_shape, np.float32),
                 "kinematics": gym.spaces.Box(-KINEMATICS_BOUND, KINEMATICS_BOUND, dtype=np.float32),
+                "track_half_width": gym.spaces.Box(0.0, config.course.road_half_width_m, (1,), np.float32),
             }
         )
         self.layout: CourseLayout | None = None
+        self._prop_mocaps: list[int] = []
+        self._props_started_s: list[float | None] = []
         self.contingency_active = False
         self._last_image: np.ndarray | None = None
         self._reset_counters()
@@ -149,7 +150,9 @@ class StreetCourseEnv(gym.Env):
             car_yaw_deg=options.get("car_yaw_deg"),
         )
         mujoco.mj_resetData(self.model, self.data)
-        apply_layout(self.model, self.data, self.handles, self.layout)
+        self._prop_mocaps = apply_layout(self.model, self.data, self.handles, self.layout)
+        self._props_started_s = [None] * len(self.layout.props)
+        self._set_fog(self.layout.fog_visibility_m)
         self.data.qpos[:3] = (0.0, 0.0, self.config.course.altitude_m)
         self.data.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
         self.data.act[:] = self.controller.hover_thrust_per_rotor
@@ -159,6 +162,18 @@ class StreetCourseEnv(gym.Env):
         self.contingency_active = False
         self._reset_counters()
         return self._observation(), self._info()
+
+    def _set_fog(self, visibility_m: float) -> None:
+        """Linear fog opaque at `visibility_m` (0: clear); MuJoCo's fog distances are in units of the extent."""
+        if visibility_m > 0:
+            self.model.vis.map.fogstart = 0.1 * visibility_m / self.model.stat.extent
+            self.model.vis.map.fogend = visibility_m / self.model.stat.extent
+        self.renderer.set_fog(visibility_m > 0)
+
+    @property
+    def track_half_width_m(self) -> float:
+        """This episode's track half width (a course can draw it per episode)."""
+        return self.layout.track_half_width_m if self.layout is not None else self.config.course.track_half_width_m
 
     def _velocity_command(self, action: Any) -> np.ndarray:
         if self.config.action_mode is ActionMode.DISCRETE:
@@ -193,6 +208,9 @@ class StreetCourseEnv(gym.Env):
         x_before = float(data.qpos[0])
         outcome = None
         self.collision_geom: str | None = None
+        track = self.track_half_width_m
+        if self._prop_mocaps:
+            move_props(data, self.layout, self._prop_mocaps, self._props_started_s, x_before, float(data.time))
         for _ in range(self.config.physics_substeps):
             data.ctrl[:] = self.controller.thrusts(data.qpos, data.qvel)
             mujoco.mj_step(model, data)
@@ -202,7 +220,7 @@ class StreetCourseEnv(gym.Env):
                 other = contact.geom2 if contact.geom1 == self.handles.collision_geom else contact.geom1
                 self.collision_geom = self.handles.geom_names.get(int(other)) or f"geom{int(other)}"
                 break
-            if abs(data.qpos[1]) > course.track_half_width_m:
+            if abs(data.qpos[1]) > track:
                 outcome = "out_of_bounds"
                 break
             if data.qpos[0] >= course.length_m:
@@ -258,7 +276,8 @@ class StreetCourseEnv(gym.Env):
         self._last_image = image
         cam = self.config.camera
         pooled = np.clip(min_pool(depth, cam.depth_block_px), 0.0, cam.max_depth_m).astype(np.float32)
-        return {"image": image, "depth": pooled, "kinematics": self.kinematics()}
+        return {"image": image, "depth": pooled, "kinematics": self.kinematics(),
+                "track_half_width": np.array([self.track_half_width_m], np.float32)}
 
     def _info(self) -> dict[str, Any]:
         info: dict[str, Any] = {
@@ -323,7 +342,9 @@ class StreetCourseEnv(gym.Env):
             self._np_random.bit_generator.state = state["np_random"]
         self.layout = state["layout"]
         if self.layout is not None:
-            apply_layout(self.model, self.data, self.handles, self.layout)
+            self._prop_mocaps = apply_layout(self.model, self.data, self.handles, self.layout)
+        self._props_started_s = [None] * len(self.layout.props)
+        self._set_fog(self.layout.fog_visibility_m)
         mujoco.mj_setState(self.model, self.data, state["sim_state"], mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(self.model, self.data)
         self.steps, self.nominal_steps, self.outcome, self.contingency_active = state["counters"]

@@ -71,9 +71,14 @@ class DepthDodgePilot:
         self.max_lateral_mps = max_lateral_mps
         self.bearings = column_bearings_rad(self.config)
         self.tan_bearings = np.tan(self.bearings)
-        half = self.config.course.track_half_width_m - 0.5
-        self.candidates = np.linspace(-half, half, round(2 * half / 0.1) + 1)
+        self._set_track(self.config.course.track_half_width_m)
         self.reset()
+
+    def _set_track(self, track_half_width_m: float) -> None:
+        """Lateral targets every 0.1 m, 0.5 m inside the track's edges."""
+        self.track_m = track_half_width_m
+        half = track_half_width_m - 0.5
+        self.candidates = np.linspace(-half, half, round(2 * half / 0.1) + 1)
 
     def reset(self, seed: int | None = None) -> None:
         self.x_m = 0.0
@@ -105,6 +110,8 @@ class DepthDodgePilot:
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         kin = obs["kinematics"]
+        if "track_half_width" in obs and float(obs["track_half_width"][0]) != self.track_m:
+            self._set_track(float(obs["track_half_width"][0]))  # a course that draws the width per episode
         depth = np.asarray(obs[self.depth_key])[MIDDLE_ROWS].min(axis=0)  # (cols,)
         if not (np.all(np.isfinite(kin)) and np.all(np.isfinite(depth))):
             # Fail safe: a non-finite depth cell is an obstacle at 0 m (at the drone: stop), never free space, and
@@ -120,7 +127,7 @@ class DepthDodgePilot:
         if near.any():
             # Planar depth d along the optical axis; a point at bearing b lies d*tan(b) to the left.
             ys = y + depth[near] * self.tan_bearings[near]
-            inside = np.abs(ys) <= self.config.course.track_half_width_m + self.clearance_m
+            inside = np.abs(ys) <= self.track_m + self.clearance_m
             new = np.column_stack([self.x_m + depth[near][inside], ys[inside]])
             self.points = np.vstack([self.points, new])[-400:]
         if len(self.points):

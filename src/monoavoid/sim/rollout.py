@@ -45,7 +45,8 @@ def rollout(env: Any, pilot: Pilot, seed: int, *, record: bool = False, on_step:
     The row: seed, outcome ("completed", "collision", "out_of_bounds", "timeout"), steps (total 10 Hz steps),
     nominal_steps, contingency_steps, activations (hand-overs, for a hybrid pilot), final_x_m, collision_with
     ("" unless a collision), collided_after_contingency (0/1), total_reward, wall_s. With `record`, also xy
-    (steps + 1, 2) world metres, controllers (steps,) and cars (each a (4, 2) footprint).
+    (steps + 1, 2) world metres, controllers (steps,) and cars (each obstacle's (4, 2) footprint: the cars,
+    then the props at their start).
     """
     start = time.perf_counter()
     unwrapped = env.unwrapped
@@ -86,5 +87,5 @@ def rollout(env: Any, pilot: Pilot, seed: int, *, record: bool = False, on_step:
     if record:
         row["xy"] = np.asarray(xy)
         row["controllers"] = controllers
-        row["cars"] = [car.footprint() for car in unwrapped.layout.cars]
+        row["cars"] = unwrapped.layout.footprints()
     return row

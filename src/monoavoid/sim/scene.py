@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 
 from monoavoid.sim.config import EnvConfig
-from monoavoid.sim.course import CAR_MODELS, CourseLayout
+from monoavoid.sim.course import CAR_MODELS, PROP_KINDS, CourseLayout, prop_pool
 from monoavoid.sim.meshes import Mesh
 from monoavoid.sim.textures import FACADE_STYLES, ROAD_SHADES, build_texture_assets
 
@@ -130,6 +130,48 @@ def _car_body(slot: int, model_index: int) -> str:
             f'<geom name="{name}_{part}" type="mesh" mesh="carmodel{model_index}_{part}" material="{material}" '
             f'group="{HIDDEN_GROUP}" {VISUAL}/>'
         )
+    return f'<body name="{name}" mocap="true" pos="{parked}">' + "".join(geoms) + "</body>"
+
+
+def _prop_geoms(kind: str) -> list[tuple[str, str]]:
+    """(part, MJCF geom attributes) of one prop kind in its body frame; the "main" part takes the paint.
+
+    Every part is solid: a prop is drawn and collided with as the same primitives (no meshes)."""
+    spec = PROP_KINDS[kind]
+    if kind == "post":
+        return [("main", f'type="cylinder" size="0.12 {spec.height_m / 2:.4g}" pos="0 0 {spec.height_m / 2:.4g}"'),
+                ("lamp", f'type="box" size="0.35 0.12 0.06" pos="0.2 0 {spec.height_m - 0.06:.4g}" '
+                         'rgba="0.9 0.9 0.8 1"')]
+    if kind == "bin":
+        return [("main", 'type="box" size="0.35 0.35 0.5" pos="0 0 0.5"'),
+                ("lid", 'type="box" size="0.37 0.37 0.075" pos="0 0 1.075" rgba="0.12 0.12 0.12 1"')]
+    if kind == "person":
+        return [("main", 'type="capsule" fromto="0 0 0.3 0 0 1.3" size="0.25"'),
+                ("head", 'type="sphere" size="0.12" pos="0 0 1.63" rgba="0.85 0.65 0.5 1"')]
+    if kind == "van":
+        return [("main", 'type="box" size="2.6 1.0 1.025" pos="0 0 1.275"'),
+                ("glass", 'type="box" size="0.05 0.9 0.35" pos="2.6 0 1.75" rgba="0.12 0.16 0.2 1"'),
+                ("wheels", 'type="cylinder" size="0.33 1.02" pos="1.6 0 0.33" euler="90 0 0" rgba="0.06 0.06 0.06 1"'),
+                ("wheels2", 'type="cylinder" size="0.33 1.02" pos="-1.6 0 0.33" euler="90 0 0" '
+                            'rgba="0.06 0.06 0.06 1"')]
+    return [("main", 'type="box" size="2.9 1.25 1.5" pos="-1.1 0 1.9"'),  # truck: the cargo box, then the cab
+            ("cab", 'type="box" size="1.05 1.2 1.2" pos="2.95 0 1.6" rgba="0.8 0.8 0.82 1"'),
+            ("glass", 'type="box" size="0.05 1.05 0.4" pos="4.0 0 2.2" rgba="0.12 0.16 0.2 1"'),
+            ("wheels", 'type="cylinder" size="0.45 1.27" pos="2.6 0 0.45" euler="90 0 0" rgba="0.06 0.06 0.06 1"'),
+            ("wheels2", 'type="cylinder" size="0.45 1.27" pos="-2.6 0 0.45" euler="90 0 0" rgba="0.06 0.06 0.06 1"')]
+
+
+def _prop_parked(kind_index: int, slot: int) -> tuple[float, float, float]:
+    return (PARKED_X_M - 150.0 - 12 * (kind_index * 12 + slot), 30.0, 0.0)
+
+
+def _prop_body(kind: str, slot: int) -> str:
+    """A pool prop: hidden until a layout places it. Compiled solid (MuJoCo's broad phase filters bodies by the
+    contype/conaffinity their geoms had when compiled); apply_layout turns an unused one's geoms off."""
+    name = f"prop_{kind}{slot}"
+    parked = _fmt(*_prop_parked(list(PROP_KINDS).index(kind), slot))
+    geoms = [f'<geom name="{name}_{part}" {attributes} group="{HIDDEN_GROUP}" {SOLID}/>'
+             for part, attributes in _prop_geoms(kind)]
     return f'<body name="{name}" mocap="true" pos="{parked}">' + "".join(geoms) + "</body>"
 
 
@@ -248,6 +290,9 @@ def build_scene_xml(config: EnvConfig) -> tuple[str, dict[str, bytes]]:
     for slot in range(len(course.car_x_m)):
         for model_index in range(len(CAR_MODELS)):
             world.append(_car_body(slot, model_index))
+    for kind, count in prop_pool(course).items():
+        for slot in range(count):
+            world.append(_prop_body(kind, slot))
     world.append(_drone_body(config))
     world.append(f'<camera name="front" mode="fixed" fovy="{cam.vertical_fov_deg:.6f}"/>')
     world.append(f'<camera name="chase" mode="fixed" fovy="{60.0:.6f}"/>')
@@ -326,27 +371,43 @@ class SceneHandles:
         self.drone_body = body("drone")
         self.front_camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "front")
         self.chase_camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "chase")
+        self.prop_mocap: dict[str, list[int]] = {}
+        self.prop_geoms: dict[str, list[np.ndarray]] = {}
+        self.prop_paint_geoms: dict[str, list[int]] = {}
+        for kind, count in prop_pool(config.course).items():
+            prop_parts = [part for part, _ in _prop_geoms(kind)]
+            self.prop_mocap[kind] = [int(model.body_mocapid[body(f"prop_{kind}{i}")]) for i in range(count)]
+            self.prop_geoms[kind] = [np.array([gid(f"prop_{kind}{i}_{p}") for p in prop_parts]) for i in range(count)]
+            self.prop_paint_geoms[kind] = [gid(f"prop_{kind}{i}_main") for i in range(count)]
         self.geom_names = {i: model.geom(i).name for i in range(model.ngeom)}
         self.n_facades = len(FACADE_STYLES)
         self.n_plans = N_SCENERY_VARIANTS
 
 
-def apply_layout(model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandles, layout: CourseLayout) -> None:
-    """Move cars, show one street plan, tint and light the scene for one episode (no model rebuild)."""
+def _quat_z(yaw_deg: float) -> tuple[float, float, float, float]:
+    half = math.radians(yaw_deg) / 2
+    return (math.cos(half), 0.0, 0.0, math.sin(half))
+
+
+def apply_layout(model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandles,
+                 layout: CourseLayout) -> list[int]:
+    """Move cars and props, show one street plan, tint and light the scene for one episode (no model rebuild).
+    Returns the mocap id of each of `layout.props` (what `move_props` moves)."""
     for slot, car in enumerate(layout.cars):
+        slot_used = not layout.car_in_use or layout.car_in_use[slot]
         for model_index in range(len(CAR_MODELS)):
             mocap = handles.car_mocap[slot, model_index]
-            in_use = model_index == car.model
+            in_use = slot_used and model_index == car.model
             model.geom_group[handles.car_visual_geoms[slot][model_index]] = 0 if in_use else HIDDEN_GROUP
             model.geom_conaffinity[handles.car_solid_geoms[slot][model_index]] = 1 if in_use else 0
             if in_use:
-                half = math.radians(car.yaw_deg) / 2
                 data.mocap_pos[mocap] = (car.x_m, car.y_m, 0.0)
-                data.mocap_quat[mocap] = (math.cos(half), 0.0, 0.0, math.sin(half))
+                data.mocap_quat[mocap] = _quat_z(car.yaw_deg)
                 model.geom_rgba[handles.car_paint_geoms[slot][model_index]] = (*car.paint, 1.0)
             else:
                 data.mocap_pos[mocap] = (PARKED_X_M - 12 * (slot * len(CAR_MODELS) + model_index), 0.0, 0.0)
                 data.mocap_quat[mocap] = (1.0, 0.0, 0.0, 0.0)
+    prop_mocaps = _place_props(model, data, handles, layout)
     for plan in range(handles.n_plans):
         model.geom_group[handles.plan_geoms[plan]] = 0 if plan == layout.street_plan else HIDDEN_GROUP
     for facade, geom in enumerate(handles.plan_facades[layout.street_plan]):
@@ -357,3 +418,46 @@ def apply_layout(model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandl
     model.light_dir[handles.sun] = (-math.cos(el) * math.cos(az), -math.cos(el) * math.sin(az), -math.sin(el))
     model.light_diffuse[handles.sun] = (layout.sun_intensity,) * 3
     model.vis.headlight.ambient[:] = (layout.ambient,) * 3
+    return prop_mocaps
+
+
+def _place_props(model: mujoco.MjModel, data: mujoco.MjData, handles: SceneHandles,
+                 layout: CourseLayout) -> list[int]:
+    """Pool props in use take their place, group 0 and collisions on; the rest wait parked and hidden."""
+    next_slot = dict.fromkeys(handles.prop_mocap, 0)
+    mocaps = []
+    for prop in layout.props:
+        slot = next_slot[prop.kind]
+        next_slot[prop.kind] += 1
+        mocap = handles.prop_mocap[prop.kind][slot]
+        data.mocap_pos[mocap] = (prop.x_m, prop.y_m, 0.0)
+        data.mocap_quat[mocap] = _quat_z(prop.yaw_deg)
+        model.geom_group[handles.prop_geoms[prop.kind][slot]] = 0
+        model.geom_conaffinity[handles.prop_geoms[prop.kind][slot]] = 1
+        model.geom_rgba[handles.prop_paint_geoms[prop.kind][slot]] = (*prop.paint, 1.0)
+        mocaps.append(mocap)
+    for kind_index, (kind, slots) in enumerate(handles.prop_mocap.items()):
+        for slot in range(next_slot[kind], len(slots)):
+            data.mocap_pos[slots[slot]] = _prop_parked(kind_index, slot)
+            model.geom_group[handles.prop_geoms[kind][slot]] = HIDDEN_GROUP
+            model.geom_conaffinity[handles.prop_geoms[kind][slot]] = 0
+    return mocaps
+
+
+def move_props(data: mujoco.MjData, layout: CourseLayout, prop_mocaps: list[int], started_at_s: list[float | None],
+               drone_x_m: float, time_s: float) -> None:
+    """Advance the moving props: each starts across the street when the drone is its `trigger_m` short of it
+    and stops at its `end_y_m`. `started_at_s` (one per prop, None until it starts) is the caller's state."""
+    for i, prop in enumerate(layout.props):
+        if prop.end_y_m is None:
+            continue
+        if started_at_s[i] is None:
+            if drone_x_m < prop.x_m - prop.trigger_m:
+                continue
+            started_at_s[i] = time_s
+        start = started_at_s[i]
+        assert start is not None
+        travel = abs(prop.end_y_m - prop.y_m)
+        moved = min(prop.speed_mps * (time_s - start), travel)
+        direction = 1.0 if prop.end_y_m >= prop.y_m else -1.0
+        data.mocap_pos[prop_mocaps[i], 1] = prop.y_m + direction * moved

@@ -20,8 +20,13 @@ $(STAMP): pyproject.toml
 test: $(STAMP)
 	$(PY) -m pytest -q
 
-test-all: $(STAMP)
+# The slow tests include the Ray backend's: the optional extra is installed for them (make test stays lean).
+test-all: $(STAMP) $(VENV)/.ray-installed
 	$(PY) -m pytest -q -m ''
+
+$(VENV)/.ray-installed: $(STAMP)
+	$(PY) -m pip install -q -e '.[ray]'
+	touch $@
 
 # The package's own code: ruff (lint) and mypy (types; the package ships py.typed).
 lint: $(STAMP)

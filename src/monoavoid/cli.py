@@ -99,7 +99,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from monoavoid.system.evaluation import EvaluateConfig, evaluate, markdown_table
 
     config = EvaluateConfig(system=_system_config(args), episodes=args.episodes, seed=args.seed, workers=args.workers,
-                            csv_path=args.csv)
+                            csv_path=args.csv, backend=args.backend, address=args.address)
     with tqdm(total=args.episodes, unit="episode", desc=f"evaluate {args.system}") as bar:
         def progress(done: int, total: int) -> None:
             bar.n = done
@@ -116,7 +116,7 @@ def _evaluate_suite(args: argparse.Namespace) -> int:
     from monoavoid.system.suite import SuiteConfig, evaluate_suite
 
     config = SuiteConfig(system=_system_config(args), episodes=args.episodes, seed=args.seed, workers=args.workers,
-                         out_dir=args.out, courses=tuple(args.courses))
+                         out_dir=args.out, courses=tuple(args.courses), backend=args.backend, address=args.address)
     result = evaluate_suite(config, progress=print)
     print(result["table"])
     print(f"plot: {result['plot']}")
@@ -161,7 +161,8 @@ def _collect_collision(args: argparse.Namespace) -> int:
 
     config = CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed, out_dir=args.out,
                                     depth=args.depth, workers=args.workers, policy_weights=args.policy_weights,
-                                    depth_weights=args.depth_weights, course=args.course)
+                                    depth_weights=args.depth_weights, course=args.course, backend=args.backend,
+                                    address=args.address)
     with tqdm(unit="shard", desc="collect-collision") as bar:
         def progress(done: int, total: int) -> None:
             bar.total = total
@@ -281,8 +282,20 @@ def _add_depth_flags(parser: argparse.ArgumentParser) -> None:
 
 def _add_course_flag(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--course", default="paper",
-                        help="course flown: a shipped name (paper, dense, narrow, long, noisy-odometry, overcast, "
-                             "dusk, fog) or a .toml course file (docs/courses.md); default: paper")
+                        help="course flown: a shipped name (paper, dense, narrow, long, obstacles, clutter, moving, "
+                             "noisy-odometry, overcast, dusk, fog; mix for training) or a .toml course file "
+                             "(docs/courses.md); default: paper")
+
+
+def _add_workers_flags(parser: argparse.ArgumentParser) -> None:
+    """--workers and where they run (--backend, --address): evaluate, evaluate-suite, collect-collision."""
+    parser.add_argument("--workers", type=int, default=2, help="parallel workers (processes or Ray actors)")
+    parser.add_argument("--backend", choices=["local", "ray"], default="local",
+                        help="local: spawned processes on this machine; ray: Ray actors (pip install "
+                             "'monoavoid[ray]'; docs/ray.md)")
+    parser.add_argument("--address", default=None,
+                        help="--backend ray: the Ray cluster to join (e.g. 10.0.0.1:6379, or 'auto'); "
+                             "default: start a local Ray")
 
 
 def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = None) -> None:
@@ -329,7 +342,7 @@ def _add_evaluate(sub) -> None:
     _add_system_flags(evaluation)
     evaluation.add_argument("--episodes", type=int, default=100)
     evaluation.add_argument("--seed", type=int, default=0, help="episode i flies course seed S + i")
-    evaluation.add_argument("--workers", type=int, default=2, help="parallel worker processes")
+    _add_workers_flags(evaluation)
     evaluation.add_argument("--json", help="summary JSON (the per-episode CSV goes beside it unless --csv)")
     evaluation.add_argument("--csv", help="per-episode CSV; rerunning with the same path resumes")
     evaluation.set_defaults(func=_evaluate)
@@ -344,7 +357,7 @@ def _add_evaluate_suite(sub) -> None:
     _add_system_flags(suite)
     suite.add_argument("--episodes", type=int, default=200, help="courses per suite course")
     suite.add_argument("--seed", type=int, default=SUITE_SEED, help="episode i flies course seed S + i on every course")
-    suite.add_argument("--workers", type=int, default=2, help="parallel worker processes")
+    _add_workers_flags(suite)
     suite.add_argument("--out", default="out/suite",
                        help="output folder (SYSTEM_COURSE.csv/.json, SYSTEM_suite.md/.png)")
     suite.add_argument("--courses", nargs="+", default=list(SUITE),
@@ -465,7 +478,7 @@ def _add_collision_commands(sub) -> None:
     collect.add_argument("--seed", type=int, default=0, help="episode i flies course seed S + i")
     collect.add_argument("--out", default="data/collision_rl")
     _add_depth_flags(collect)
-    collect.add_argument("--workers", type=int, default=2)
+    _add_workers_flags(collect)
     collect.add_argument("--policy-weights", help="Rainbow weights for --pilot rl (name or path; default: shipped)")
     _add_course_flag(collect)
     collect.set_defaults(func=_collect_collision)

@@ -25,7 +25,7 @@ from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.sim.rollout import rollout
 from monoavoid.sim.wrappers import depth_key
 from monoavoid.system.systems import DEPTHS, SystemConfig, make_system
-from monoavoid.system.workers import run_tasks
+from monoavoid.system.workers import check_backend, run_tasks
 
 log = logging.getLogger(__name__)
 MANIFEST = "manifest.json"
@@ -48,8 +48,13 @@ class CollectCollisionConfig:
     depth_weights: str | None = None
     course: str = "paper"
     """The course flown: a shipped course name or a .toml course file."""
+    backend: str = "local"
+    """Where the workers run: "local" (spawned processes) or "ray" (Ray actors; docs/ray.md)."""
+    address: str | None = None
+    """--backend ray: the cluster to join (None: start a local Ray)."""
 
     def __post_init__(self) -> None:
+        check_backend(self.backend, self.address)
         if self.pilot not in PILOTS:
             raise ValueError(f"pilot must be one of {', '.join(PILOTS)}, got {self.pilot!r}")
         if self.depth not in DEPTHS:
@@ -87,20 +92,25 @@ def _build(config: CollectCollisionConfig) -> tuple[Any, Any, CollectCollisionCo
     return env, pilot, config
 
 
-def _collect_shard(state: tuple[Any, Any, CollectCollisionConfig], index: int) -> tuple[int, int, int]:
-    """A worker's task: fly shard `index`'s episodes and write the shard atomically."""
+def _collect_shard(state: tuple[Any, Any, CollectCollisionConfig], index: int) -> dict[str, np.ndarray]:
+    """A worker's task: fly shard `index`'s episodes; the arrays go back to the driver, which writes the shard
+    (so that a worker on another machine of a Ray cluster writes nothing there)."""
     env, pilot, config = state
     first = config.seed + index * config.episodes_per_shard
     last = min(config.seed + config.episodes, first + config.episodes_per_shard)
     key = depth_key(config.depth)
     episodes = [fly_and_record(env, pilot, seed, key) for seed in range(first, last)]
-    arrays = {name: np.concatenate([e[name] for e in episodes]) for name in episodes[0]}
-    out = Path(config.out_dir)
+    return {name: np.concatenate([e[name] for e in episodes]) for name in episodes[0]}
+
+
+def _write_shard(out: Path, index: int, arrays: dict[str, np.ndarray]) -> None:
+    """Shard `index`, atomically (a killed run leaves a .tmp, never a half shard)."""
     tmp = out / (shard_name(index) + ".tmp")
     with open(tmp, "wb") as handle:
         np.savez(handle, **arrays)  # type: ignore[arg-type]  # numpy's stub reads **arrays as allow_pickle
+        handle.flush()
+        os.fsync(handle.fileno())
     os.replace(tmp, out / shard_name(index))
-    return index, len(arrays["actions"]), int(arrays["collided"].sum())
 
 
 def _episodes_in(config: CollectCollisionConfig, index: int) -> int:
@@ -147,17 +157,18 @@ def collect_collision(config: CollectCollisionConfig, progress: Callable[[int, i
     done = shards - len(todo)
     failed: list[str] = []
 
-    def shard_done(index: int, result: tuple[int, int, int] | None, error: str | None) -> None:
+    def shard_done(index: int, result: dict[str, np.ndarray] | None, error: str | None) -> None:
         nonlocal done
         if result is None:
             failed.append(f"{shard_name(index)}: {(error or '').strip().splitlines()[-1:]}")
             return
+        _write_shard(out, index, result)
         done += 1
         if progress is not None:
             progress(done, shards)
 
     make_system(config.system)[0].close()  # loads and checks every weights file once, here
-    run_tasks(_build, (config,), _collect_shard, todo, config.workers, shard_done)
+    run_tasks(_build, (config,), _collect_shard, todo, config.workers, shard_done, config.backend, config.address)
     if failed:
         raise RuntimeError(f"{len(failed)} shard(s) failed twice ({'; '.join(failed)}); rerun the same command "
                            "to collect them (the shards on disk are kept)")

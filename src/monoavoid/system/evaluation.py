@@ -23,7 +23,7 @@ import numpy as np
 from monoavoid.sim.courses import load_course
 from monoavoid.sim.rollout import rollout
 from monoavoid.system.systems import SystemConfig, make_system
-from monoavoid.system.workers import run_tasks
+from monoavoid.system.workers import check_backend, run_tasks
 from monoavoid.weights_io import atomic_write_text, git_revision
 
 log = logging.getLogger(__name__)
@@ -38,8 +38,13 @@ class EvaluateConfig:
     seed: int = 0
     workers: int = 2
     csv_path: str | None = None
+    backend: str = "local"
+    """Where the workers run: "local" (spawned processes) or "ray" (Ray actors; docs/ray.md)."""
+    address: str | None = None
+    """--backend ray: the cluster to join (None: start a local Ray)."""
 
     def __post_init__(self) -> None:
+        check_backend(self.backend, self.address)
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         if self.workers < 1:
@@ -122,6 +127,7 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
         "completion_rate_se": math.sqrt(rate("completed") * (1 - rate("completed")) / n),
         "wall_clock_s": wall_s,
         "workers": config.workers,
+        "backend": config.backend,
         "git_revision": git_revision(),
         "definitions": {
             "episode_length": "total 10 Hz steps, over completed episodes",
@@ -255,7 +261,7 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
             progress(len(finished), len(seeds))
 
     try:
-        run_tasks(make_system, (config.system,), _fly, todo, config.workers, record)
+        run_tasks(make_system, (config.system,), _fly, todo, config.workers, record, config.backend, config.address)
     finally:
         if handle is not None:
             handle.close()

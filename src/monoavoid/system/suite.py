@@ -19,6 +19,7 @@ import numpy as np
 from monoavoid.sim.courses import SUITE, course_path
 from monoavoid.system.evaluation import EvaluateConfig, evaluate, json_text
 from monoavoid.system.systems import SystemConfig
+from monoavoid.system.workers import check_backend
 from monoavoid.weights_io import atomic_write_text, git_revision
 
 SUITE_SEED = 30_000_000
@@ -35,8 +36,12 @@ class SuiteConfig:
     out_dir: str = "out/suite"
     courses: tuple[str, ...] = SUITE
     """Course names or .toml files; the first is the reference the others are compared with (the paper's)."""
+    backend: str = "local"
+    address: str | None = None
+    """Where the workers run (EvaluateConfig's backend and address)."""
 
     def __post_init__(self) -> None:
+        check_backend(self.backend, self.address)
         if not self.courses:
             raise ValueError("courses must name at least one course")
         for course in self.courses:
@@ -111,7 +116,8 @@ def evaluate_suite(config: SuiteConfig, progress: Callable[[str], None] | None =
         stem = out / f"{system}_{name}"
         summaries[name] = evaluate(EvaluateConfig(system=replace(config.system, course=course),
                                                   episodes=config.episodes, seed=config.seed, workers=config.workers,
-                                                  csv_path=str(stem.with_suffix(".csv"))), stem.with_suffix(".json"))
+                                                  csv_path=str(stem.with_suffix(".csv")), backend=config.backend,
+                                                  address=config.address), stem.with_suffix(".json"))
         outcomes[name] = _outcomes(stem.with_suffix(".csv"))
     reference = _stem(config.courses[0])
     changes = {name: paired_change(outcomes[reference], outcomes[name]) for name in summaries}

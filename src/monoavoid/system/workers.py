@@ -73,8 +73,37 @@ MAX_STARTUP_DEATHS = 3
 building (a segfault, an out-of-memory kill) would repeat on every restart."""
 
 
+BACKENDS = ("local", "ray")
+
+
 def run_tasks(build: Callable[..., Any], build_args: tuple, work: Callable[[Any, Any], Any], tasks: Sequence[Hashable],
-              workers: int, on_result: Callable[[Any, Any, str | None], None]) -> None:
+              workers: int, on_result: Callable[[Any, Any, str | None], None], backend: str = "local",
+              address: str | None = None) -> None:
+    """Serve `tasks` on up to `workers` workers: spawned processes here (backend "local"), or Ray actors
+    (backend "ray", on the cluster at `address`, default a local Ray; `ray_workers.run_tasks_ray`)."""
+    check_backend(backend, address)
+    if backend == "ray":
+        from monoavoid.system.ray_workers import run_tasks_ray
+
+        run_tasks_ray(build, build_args, work, tasks, workers, on_result, address)
+        return
+    _run_local(build, build_args, work, tasks, workers, on_result)
+
+
+def check_backend(backend: str, address: str | None) -> None:
+    """A known backend, an address only for Ray, and Ray installed when it is asked for (before any work)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if address is not None and backend != "ray":
+        raise ValueError("--address names a Ray cluster: use it with --backend ray")
+    if backend == "ray":
+        from monoavoid.system.ray_workers import import_ray
+
+        import_ray()
+
+
+def _run_local(build: Callable[..., Any], build_args: tuple, work: Callable[[Any, Any], Any], tasks: Sequence[Hashable],
+               workers: int, on_result: Callable[[Any, Any, str | None], None]) -> None:
     """Serve `tasks` on up to `workers` spawned processes; `build(*build_args)` makes each worker's state once,
     `work(state, task)` serves one task there. `on_result(task, result, None)` on success, or
     `on_result(task, None, error_text)` after the rerun failed too; called in this process, in completion order.

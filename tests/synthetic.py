@@ -1,4 +1,4 @@
-"""Synthetic observations for the contingency tests: depth maps with obstacles in chosen columns."""
+"""Synthetic inputs for the tests: depth maps with obstacles in chosen columns (contingency), collision shards."""
 
 from __future__ import annotations
 
@@ -22,3 +22,23 @@ def obs_for(depth, y=0.0, vx=0.0, yaw=0.0):
     kin = np.zeros(16, np.float32)
     kin[0], kin[1], kin[9] = y, vx, yaw
     return {"depth": depth, "kinematics": kin}
+
+
+def synthetic_collision_shards(folder, episodes=40, seed=0):
+    """Episodes whose last steps show a "car" (feature 0 high) before a collision; others never do."""
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    parts = []
+    for e in range(episodes):
+        n = int(rng.integers(20, 40))
+        features = rng.normal(0, 0.1, (n, 160)).astype(np.float32)
+        collided = np.zeros(n, bool)
+        if e % 2 == 0:
+            collided[-1] = True
+            features[-10:, 0] += 1.5
+        parts.append({"features": features, "actions": np.ones(n, np.int8), "collided": collided,
+                      "episode": np.full(n, 100 + e, np.int64), "step": np.arange(n, dtype=np.int32),
+                      "outcome": np.array(["collision" if e % 2 == 0 else "completed"])})
+    for i in range(0, episodes, 10):
+        chunk = parts[i:i + 10]
+        np.savez(folder / f"shard_{i // 10:05d}.npz", **{k: np.concatenate([c[k] for c in chunk]) for k in chunk[0]})

@@ -17,6 +17,7 @@ from monoavoid.safety.metrics import (
 )
 from monoavoid.safety.network import CollisionNet
 from monoavoid.sim.actions import PaperAction, nearest_paper_action, paper_action_to_velocity, velocity_action
+from tests.synthetic import synthetic_collision_shards
 
 
 def test_labels_mark_the_ten_steps_before_a_collision():
@@ -135,32 +136,12 @@ def test_lead_time_and_false_alarms_by_hand():
     assert stats["lead_time_steps"] == [4] and stats["false_alarms_per_episode"] == pytest.approx(1.0)
 
 
-def _synthetic_shards(folder, episodes=40, seed=0):
-    """Episodes whose last steps show a "car" (feature 0 high) before a collision; others never do."""
-    rng = np.random.default_rng(seed)
-    folder.mkdir(parents=True, exist_ok=True)
-    parts = []
-    for e in range(episodes):
-        n = int(rng.integers(20, 40))
-        features = rng.normal(0, 0.1, (n, 160)).astype(np.float32)
-        collided = np.zeros(n, bool)
-        if e % 2 == 0:
-            collided[-1] = True
-            features[-10:, 0] += 1.5
-        parts.append({"features": features, "actions": np.ones(n, np.int8), "collided": collided,
-                      "episode": np.full(n, 100 + e, np.int64), "step": np.arange(n, dtype=np.int32),
-                      "outcome": np.array(["collision" if e % 2 == 0 else "completed"])})
-    for i in range(0, episodes, 10):
-        chunk = parts[i:i + 10]
-        np.savez(folder / f"shard_{i // 10:05d}.npz", **{k: np.concatenate([c[k] for c in chunk]) for k in chunk[0]})
-
-
 def test_training_learns_a_separable_signal_and_resumes(tmp_path):
     from monoavoid.safety.data import load_collision_data
     from monoavoid.safety.evaluation import evaluate_collision, load_net
     from monoavoid.safety.training import TrainCollisionConfig, split_by_episode, train_collision
 
-    _synthetic_shards(tmp_path / "data")
+    synthetic_collision_shards(tmp_path / "data")
     data = load_collision_data(tmp_path / "data")
     assert data.episodes == 40 and data.labels.sum() == 20 * 10
     train, val = split_by_episode(data, 0.25, 0)
@@ -214,8 +195,8 @@ def test_collection_resumes_and_refuses_other_settings(tmp_path):
 def test_folders_loaded_together_keep_their_episodes_apart(tmp_path):
     from monoavoid.safety.data import load_collision_data
 
-    _synthetic_shards(tmp_path / "a", episodes=10)
-    _synthetic_shards(tmp_path / "b", episodes=10, seed=1)  # the same course seeds 100..109
+    synthetic_collision_shards(tmp_path / "a", episodes=10)
+    synthetic_collision_shards(tmp_path / "b", episodes=10, seed=1)  # the same course seeds 100..109
     both = load_collision_data(tmp_path / "a", tmp_path / "b")
     assert both.episodes == 20
     assert both.labels.sum() == load_collision_data(tmp_path / "a").labels.sum() * 2
@@ -247,7 +228,7 @@ def test_ensemble_training_shares_one_split_saves_every_member_and_resumes(tmp_p
     from monoavoid.safety.predictor import load_collision_net
     from monoavoid.safety.training import TrainCollisionConfig, train_collision
 
-    _synthetic_shards(tmp_path / "data")
+    synthetic_collision_shards(tmp_path / "data")
     config = TrainCollisionConfig(data=(str(tmp_path / "data"),), out_dir=str(tmp_path / "run"), batches=200,
                                   eval_every=100, val_fraction=0.25, history=(5,), members=2, seed=7)
     summary = train_collision(config)
@@ -279,7 +260,7 @@ def test_weight_averaging_keeps_the_moving_average_and_resumes_it(tmp_path):
     from monoavoid.safety.training import TrainCollisionConfig, train_collision
     from monoavoid.weights_io import load_tensors
 
-    _synthetic_shards(tmp_path / "data")
+    synthetic_collision_shards(tmp_path / "data")
     config = TrainCollisionConfig(data=(str(tmp_path / "data"),), out_dir=str(tmp_path / "run"), batches=300,
                                   eval_every=300, val_fraction=0.25, ema=0.9)
     train_collision(config)

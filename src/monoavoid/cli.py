@@ -348,6 +348,36 @@ def _add_evaluate(sub) -> None:
     evaluation.set_defaults(func=_evaluate)
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from monoavoid.system.sweep import SweepConfig, run_sweep
+
+    config = SweepConfig(command=args.train_command, seeds=tuple(args.seeds), grid=tuple(args.grid),
+                         args=tuple(args.args),
+                         out_dir=args.out, workers=args.workers, backend=args.backend, address=args.address)
+    report = run_sweep(config, progress=print)
+    failed = [name for name, trial in report["trials"].items() if trial.get("returncode") != 0]
+    print(f"{len(report['trials']) - len(failed)} of {len(report['trials'])} trials finished; {args.out}/sweep.json")
+    if failed:
+        print(f"failed: {', '.join(failed)} (see sweep.json; rerun the same command to resume them)", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _add_sweep(sub) -> None:
+    sweep = sub.add_parser("sweep", help="seeds x a grid of flag values of train-policy or train-collision, one trial "
+                                         "per worker (local or Ray); each trial resumes from its --out",
+                           usage="monoavoid sweep {train-policy,train-collision} [--seeds S ...] [--grid FLAG=V1,V2] "
+                                 "[--out DIR] [--workers W] [--backend local|ray] [--address A] -- COMMAND ARGS")
+    sweep.add_argument("train_command", choices=["train-policy", "train-collision"])
+    sweep.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    sweep.add_argument("--grid", action="append", default=[], metavar="FLAG=V1,V2",
+                       help="a flag of the command (without its dashes) and its values, e.g. lr=1e-3,3e-4; repeat "
+                            "for a grid (every combination)")
+    sweep.add_argument("--out", default="runs/sweep", help="one folder per trial under it, and sweep.json")
+    _add_workers_flags(sweep)
+    # After "--": the command's own arguments, the same for every trial (main splits them off before parsing).
+    sweep.set_defaults(func=_sweep, args=[])
+
+
 def _add_evaluate_suite(sub) -> None:
     from monoavoid.sim.courses import SUITE
     from monoavoid.system.suite import SUITE_SEED
@@ -554,13 +584,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_add_demo, _add_evaluate, _add_evaluate_suite, _add_plot_episodes, _add_benchmark, _add_depth_commands,
-                _add_policy_commands, _add_collision_commands, _add_reproduce):
+                _add_policy_commands, _add_collision_commands, _add_sweep, _add_reproduce):
         add(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    passed_on: list[str] = []
+    if argv[:1] == ["sweep"] and "--" in argv:  # `sweep ... -- ARGS`: ARGS belong to the swept command
+        argv, passed_on = argv[:argv.index("--")], argv[argv.index("--") + 1:]
     args = build_parser().parse_args(argv)
+    if passed_on:
+        args.args = passed_on
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     try:

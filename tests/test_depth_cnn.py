@@ -69,6 +69,26 @@ def test_collection_resumes_to_the_same_data(tmp_path):
         collect_depth(CollectConfig(frames=130, seed=41, out_dir=str(parts)))
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_collection_on_workers_writes_what_one_process_writes(tmp_path, backend):
+    import json
+
+    from monoavoid.system.collect_depth import collect_depth_parallel
+
+    if backend == "ray":
+        pytest.importorskip("ray")
+    config = CollectConfig(frames=300, seed=40, out_dir=str(tmp_path / "one"), shard_courses=2)
+    collect_depth(config)
+    parallel = CollectConfig(**{**config.__dict__, "out_dir": str(tmp_path / "two")})
+    collect_depth_parallel(parallel, workers=2, backend=backend)
+    a, b = load_depth_dataset(tmp_path / "one"), load_depth_dataset(tmp_path / "two")
+    assert len(a) == len(b) == 300
+    assert np.array_equal(a.images, b.images) and np.array_equal(a.course_seed, b.course_seed)
+    shards = [json.loads((tmp_path / d / "manifest.json").read_text())["shards"] for d in ("one", "two")]
+    assert shards[0] == shards[1]  # the same files, course for course
+
+
 def test_missing_data_folder_names_the_command(tmp_path):
     with pytest.raises(FileNotFoundError, match="monoavoid collect-depth"):
         load_depth_dataset(tmp_path)

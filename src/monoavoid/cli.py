@@ -40,15 +40,18 @@ def _benchmark(args: argparse.Namespace) -> int:
 def _collect_depth(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from monoavoid.perception.collection import CollectConfig, collect_depth
+    from monoavoid.perception.collection import CollectConfig
+    from monoavoid.system.collect_depth import collect_depth_parallel
+    from monoavoid.system.workers import check_backend
 
     config = CollectConfig(frames=args.frames, seed=args.seed, out_dir=args.out, course=args.course)
+    check_backend(args.backend, args.address)
     with tqdm(total=config.frames, unit="frame", desc="collect-depth") as bar:
         def progress(done: int, total: int) -> None:
             bar.n = done
             bar.refresh()
 
-        manifest = collect_depth(config, progress)
+        manifest = collect_depth_parallel(config, args.workers, args.backend, args.address, progress)
     print(f"{manifest['frames']} frames from {manifest['next_course']} courses in {args.out}")
     return 0
 
@@ -424,6 +427,7 @@ def _add_depth_commands(sub) -> None:
     collect.add_argument("--seed", type=int, default=0, help="first course seed")
     collect.add_argument("--out", default="data/depth", help="output folder (shards + manifest.json)")
     _add_course_flag(collect)
+    _add_workers_flags(collect)
     collect.set_defaults(func=_collect_depth)
 
     train = sub.add_parser("train-depth", help="train the depth CNN (resumes from --out/checkpoint.safetensors)")

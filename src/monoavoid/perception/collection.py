@@ -160,12 +160,38 @@ def _write_shard(out: Path, index: int, arrays: dict[str, np.ndarray]) -> str:
     return name
 
 
-def collect_depth(config: CollectConfig, progress: Callable[[int, int], None] | None = None) -> dict:
-    """Collect (or resume collecting) until `config.frames` frames are stored; returns the manifest."""
+CourseFlyer = Callable[[list[int]], dict[int, dict[str, np.ndarray]]]
+"""Flies the given course indices (course k is seed + k) and returns each one's `fly_course` frames; the parallel
+one (system/collect_depth.py) flies them on workers, local or Ray."""
+
+
+class _InProcess:
+    """The default flyer: one env here, one course at a time."""
+
+    def __init__(self, config: CollectConfig) -> None:
+        self.config = config
+        self.env = StreetCourseEnv(course=config.course)
+
+    def __call__(self, courses: list[int]) -> dict[int, dict[str, np.ndarray]]:
+        return {k: fly_course(self.env, self.config.seed + k, self.config) for k in courses}
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def collect_depth(config: CollectConfig, progress: Callable[[int, int], None] | None = None,
+                  fly: CourseFlyer | None = None, batch_courses: int = 1) -> dict:
+    """Collect (or resume collecting) until `config.frames` frames are stored; returns the manifest.
+
+    `fly` (default: in this process) flies `batch_courses` courses at a time, ahead of need; the shards and the
+    manifest are written here, in course order, exactly as a one-at-a-time collection writes them (a course
+    flown beyond the target is dropped)."""
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     manifest = _read_manifest(out, config)
-    env = StreetCourseEnv(course=config.course)
+    own = _InProcess(config) if fly is None else None
+    flyer: CourseFlyer = own if own is not None else fly  # type: ignore[assignment]  # one of them is set
+    flown: dict[int, dict[str, np.ndarray]] = {}
     buffer: dict[str, list[np.ndarray]] = {"images": [], "depth": [], "steps": [], "course_seed": [], "is_val": []}
     shards = manifest["shards"]
     if shards and shards[-1].get("truncated") and manifest["frames"] < config.frames:
@@ -180,7 +206,9 @@ def collect_depth(config: CollectConfig, progress: Callable[[int, int], None] | 
         first_course = course
         while frames + pending < config.frames:
             seed = config.seed + course
-            kept = fly_course(env, seed, config)
+            if course not in flown:
+                flown = flyer(list(range(course, course + batch_courses)))
+            kept = flown.pop(course)
             n = min(len(kept["images"]), config.frames - frames - pending)
             truncated = n < len(kept["images"])
             for key in ("images", "depth", "steps"):
@@ -207,7 +235,8 @@ def collect_depth(config: CollectConfig, progress: Callable[[int, int], None] | 
             if progress is not None:
                 progress(frames + pending, config.frames)
     finally:
-        env.close()
+        if own is not None:
+            own.close()
     return manifest
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -146,3 +147,25 @@ def test_evaluate_suite_writes_a_table_per_course_on_paired_seeds(tmp_path):
     for name in ("paper", "narrow"):
         rows = (tmp_path / f"straight_{name}.csv").read_text().splitlines()[1:]
         assert [row.split(",")[0] for row in rows] == ["30000000", "30000001", "30000002"]  # the same seeds
+
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "docs" / "example_course.toml"
+
+
+def test_the_documented_example_course_places_a_truck_and_two_posts_in_fog():
+    config = load_course(EXAMPLE)
+    assert len(config.course.car_x_m) == 9 and config.course.track_half_width_m == 4.5
+    assert sorted(p[0] for p in config.course.fixed_props) == ["post", "post", "truck"]
+    assert config.course.fog_visibility_m == 45 and config.course.name == "example_course"
+
+
+@pytest.mark.slow
+def test_the_example_course_runs_through_evaluate_and_demo_unchanged(tmp_path):
+    summary = tmp_path / "eval.json"
+    assert main(["evaluate", "--system", "straight", "--depth", "true", "--course", str(EXAMPLE), "--episodes", "2",
+                 "--workers", "1", "--json", str(summary)]) == 0
+    assert json.loads(summary.read_text())["course"] == str(EXAMPLE)
+    assert main(["demo", "--system", "straight", "--depth", "true", "--course", str(EXAMPLE), "--seed", "3",
+                 "--out", str(tmp_path / "demo"), "--format", "gif"]) == 0
+    demo = json.loads(next((tmp_path / "demo").glob("*.json")).read_text())
+    assert demo["system_config"]["course"] == str(EXAMPLE)

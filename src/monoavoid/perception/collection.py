@@ -189,8 +189,10 @@ def collect_depth(config: CollectConfig, progress: Callable[[int, int], None] | 
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     manifest = _read_manifest(out, config)
-    own = _InProcess(config) if fly is None else None
-    flyer: CourseFlyer = own if own is not None else fly  # type: ignore[assignment]  # one of them is set
+    own = None
+    if fly is None:
+        own = fly = _InProcess(config)
+    flyer: CourseFlyer = fly
     flown: dict[int, dict[str, np.ndarray]] = {}
     buffer: dict[str, list[np.ndarray]] = {"images": [], "depth": [], "steps": [], "course_seed": [], "is_val": []}
     shards = manifest["shards"]

@@ -97,3 +97,24 @@ def test_killing_a_ray_worker_mid_evaluation_loses_and_duplicates_nothing(tmp_pa
     seeds = [int(r["seed"]) for r in rows]
     assert sorted(seeds) == list(range(4100, 4130))  # every episode once: none lost, none twice
     assert all(r["outcome"] in ("completed", "collision", "out_of_bounds", "timeout") for r in rows)  # rerun, not error
+
+
+def test_the_default_install_does_not_pull_ray():
+    import tomllib
+
+    project = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]
+    lean = [*project["dependencies"], *project["optional-dependencies"]["test"],
+            *project["optional-dependencies"]["lint"]]
+    assert not [d for d in lean if d.lower().startswith("ray")]
+    assert project["optional-dependencies"]["ray"] == ["ray==2.61.0"]
+
+
+@pytest.mark.slow
+def test_a_local_evaluation_never_imports_ray():
+    code = ("import sys; from monoavoid.cli import main; "
+            "main(['evaluate', '--system', 'straight', '--depth', 'true', '--episodes', '1', '--workers', '1', "
+            "'--json', sys.argv[1]]); assert 'ray' not in sys.modules, 'ray imported'")
+    with_tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"no_ray_{os.getpid()}.json"
+    result = subprocess.run([sys.executable, "-c", code, str(with_tmp)], capture_output=True, text=True, timeout=120)
+    with_tmp.unlink(missing_ok=True)
+    assert result.returncode == 0, result.stderr[-1500:]

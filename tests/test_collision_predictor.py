@@ -292,3 +292,23 @@ def test_a_setting_newer_than_the_checkpoint_counts_at_its_default():
     assert changed_settings(saved, {"lr": 0.001, "history": (5, 10), "ema": 0.999}, defaults=defaults) == ["ema"]
     assert changed_settings(saved, {"lr": 0.001, "history": (5, 10), "ema": 0.999}) == []  # without defaults: not compared
     assert "ema" not in saved
+
+
+def test_failure_labels_also_warn_of_leaving_the_track(tmp_path):
+    from monoavoid.safety.data import load_collision_data
+
+    folder = tmp_path / "data"
+    folder.mkdir()
+    n = 30
+    outcomes = ["collision", "out_of_bounds", "completed"]
+    parts = {"features": np.zeros((3 * n, 160), np.float32), "actions": np.ones(3 * n, np.int8),
+             "collided": np.zeros(3 * n, bool), "episode": np.repeat(np.arange(3), n).astype(np.int64),
+             "step": np.tile(np.arange(n), 3).astype(np.int32), "outcome": np.array(outcomes)}
+    parts["collided"][n - 1] = True
+    np.savez(folder / "shard_00000.npz", **parts)
+    collision = load_collision_data(folder)
+    failure = load_collision_data(folder, labels="failure")
+    per_episode = [(collision.labels[e * n:(e + 1) * n].sum(), failure.labels[e * n:(e + 1) * n].sum()) for e in range(3)]
+    assert per_episode == [(10, 10), (0, 10), (0, 0)]  # the last 10 steps before the crash / the exit
+    with pytest.raises(ValueError, match="labels must be one of collision, failure"):
+        load_collision_data(folder, labels="oob")

@@ -131,3 +131,37 @@ def test_fog_is_drawn_per_episode_and_only_the_image_changes():
         assert foggy[:40].std() < clear[:40].std()  # the far street fades into the fog colour
     finally:
         env.close()
+
+
+def test_a_restored_snapshot_replays_the_same_flight_movers_and_noise_included():
+    config = EnvConfig(kinematics_noise_std=0.05,
+                       course=CourseConfig(car_x_m=(25.0,), fixed_props=(("person", 16.0, 2.5, True),)))
+    env = StreetCourseEnv(config)
+    try:
+        env.reset(seed=4)
+        for _ in range(15):
+            env.step(FORWARD)
+        mark = env.snapshot()
+        swerve = np.array([0.8, 0.6, 0.0], np.float32)
+
+        def branch():
+            out = []
+            for _ in range(25):
+                obs, reward, terminated, _, info = env.step(swerve)
+                out.append((info["x_m"], info["y_m"], obs["kinematics"].copy(), float(env.data.mocap_pos[-1, 1]),
+                            reward))
+                if terminated:
+                    break
+            return out
+
+        first = branch()
+        env.restore(mark)
+        second = branch()
+        assert len(first) == len(second)
+        for a, b in zip(first, second, strict=True):
+            assert a[:2] == b[:2] and np.array_equal(a[2], b[2]) and a[3:] == b[3:]
+        env.reset(seed=5)
+        with pytest.raises(ValueError, match="snapshot of the current episode"):
+            env.restore(mark)
+    finally:
+        env.close()

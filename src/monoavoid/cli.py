@@ -194,7 +194,7 @@ def _train_collision(args: argparse.Namespace) -> int:
     config = TrainCollisionConfig(data=tuple(args.data), train_only=tuple(args.train_only or ()), out_dir=args.out,
                                   batches=args.batches, lr=args.lr, seed=args.seed, eval_every=args.eval_every,
                                   history=_history(args.history), select_by=args.select_by, batch_size=args.batch_size,
-                                  members=args.members, ema=args.ema)
+                                  members=args.members, ema=args.ema, labels=args.labels)
     summary = train_collision(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("data", "best_score", "best_batches", "wall_s")}, indent=2))
     if args.export:
@@ -539,6 +539,9 @@ def _add_collision_commands(sub) -> None:
     train_c.add_argument("--ema", type=float, default=0.0,
                          help="validate and keep a moving average of the weights with this decay per batch "
                               "(e.g. 0.999); 0: the trained weights themselves")
+    train_c.add_argument("--labels", choices=["collision", "failure"], default="collision",
+                         help="what a positive step warns of: a collision within the horizon (the paper's), or "
+                              "any failure (a collision or out of bounds)")
     train_c.add_argument("--export", help="also copy the best weights (+ sidecar) here, "
                                           "e.g. src/monoavoid/weights/collision_rl.safetensors")
     train_c.set_defaults(func=_train_collision)

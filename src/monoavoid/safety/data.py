@@ -59,8 +59,16 @@ class CollisionData:
                              self.step[mask], self.labels[mask], {s: o for s, o in self.outcomes.items() if s in seeds})
 
 
-def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS) -> CollisionData:
-    """All shards of one or more `collect-collision` folders, with labels for `horizon`."""
+FAILURES = {"collision": ("collision",), "failure": ("collision", "out_of_bounds")}
+"""What a positive label warns of: a collision (the paper's) or any failure (a collision or leaving the track)."""
+
+
+def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS, labels: str = "collision") -> CollisionData:
+    """All shards of one or more `collect-collision` folders, with labels for `horizon`: a step is positive when
+    an event of `FAILURES[labels]` ends its episode within `horizon` steps (labels made here, at load time, from
+    each episode's stored outcome, so old data serve either kind)."""
+    if labels not in FAILURES:
+        raise ValueError(f"labels must be one of {', '.join(FAILURES)}, got {labels!r}")
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("features", "actions", "collided", "episode", "step")}
     outcomes: dict[int, str] = {}
     for source, folder in enumerate(dirs):
@@ -82,6 +90,13 @@ def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS) -> Coll
                 for seed, outcome in zip(episode[starts], shard["outcome"], strict=False):
                     outcomes[int(seed)] = str(outcome)
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
-    labels = episode_labels(arrays["collided"], arrays["episode"], horizon)
+    events = arrays["collided"].astype(bool)
+    if labels != "collision":
+        episode = arrays["episode"]
+        last = np.r_[episode[1:] != episode[:-1], True]  # each episode's final step
+        failed = np.array([outcomes[int(e)] in FAILURES[labels] for e in episode[last]])
+        events = events.copy()
+        events[np.flatnonzero(last)[failed]] = True
+    positive = episode_labels(events, arrays["episode"], horizon)
     return CollisionData(arrays["features"], arrays["actions"].astype(np.int64), arrays["collided"].astype(bool),
-                         arrays["episode"], arrays["step"], labels, outcomes)
+                         arrays["episode"], arrays["step"], positive, outcomes)

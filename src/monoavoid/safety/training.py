@@ -72,6 +72,9 @@ class TrainCollisionConfig:
     its weights instead (Polyak averaging: after every batch, average <- ema * average + (1 - ema) * weights).
     The trained weights swing from one validation to the next (protocol F1 0.90-0.97 late in training); their
     average does not (docs/safety.md)."""
+    labels: str = "collision"
+    """What a positive step warns of: "collision" (the paper's) or "failure" (a collision or out of bounds within
+    the horizon: the safety layer's, issue 19)."""
     notes: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -86,6 +89,8 @@ class TrainCollisionConfig:
         if self.batches < 1 or self.batch_size < 4:
             raise ValueError("batches must be >= 1 and batch_size >= 4")
         object.__setattr__(self, "history", check_history(self.history))
+        if self.labels not in ("collision", "failure"):
+            raise ValueError(f"labels must be 'collision' or 'failure', got {self.labels!r}")
         if self.select_by not in SELECT_BY:
             raise ValueError(f"select_by must be one of {', '.join(SELECT_BY)}, got {self.select_by!r}")
 
@@ -118,7 +123,7 @@ def predict(net: AnyCollisionNet, features: np.ndarray, actions: np.ndarray, bat
 
 def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None] | None = None) -> dict:
     """Train the predictor (or, with `members` > 1, an ensemble) under `config.out_dir`; returns the summary."""
-    split = _split(config, load_collision_data(*config.data, *config.train_only))
+    split = _split(config, load_collision_data(*config.data, *config.train_only, labels=config.labels))
     if config.members == 1:
         return _train_member(config, split, Path(config.out_dir), config.seed, progress)
     return _train_ensemble(config, split, progress)

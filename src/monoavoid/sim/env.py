@@ -49,6 +49,7 @@ v0: first release.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -71,6 +72,16 @@ KINEMATICS_BOUND = np.array(
 )
 OUTCOMES = ("completed", "collision", "out_of_bounds", "timeout")
 FOG_RGBA = (0.78, 0.8, 0.82, 1.0)  # a pale grey, near the sky's haze
+
+
+@dataclass(frozen=True)
+class EnvSnapshot:
+    """A point of an episode to come back to (`StreetCourseEnv.snapshot` / `restore`)."""
+
+    physics: np.ndarray
+    controller: tuple[float, float, float, float, float]
+    python: dict[str, Any]
+    episode: int
 
 
 class StreetCourseEnv(gym.Env):
@@ -116,6 +127,7 @@ class StreetCourseEnv(gym.Env):
         self.layout: CourseLayout | None = None
         self._prop_mocaps: list[int] = []
         self._props_started_s: list[float | None] = []
+        self._episode = 0  # counts resets: a snapshot belongs to one episode
         self.contingency_active = False
         self._last_image: np.ndarray | None = None
         self._reset_counters()
@@ -129,6 +141,42 @@ class StreetCourseEnv(gym.Env):
         self._prev_rates = np.zeros(3)
         self._accel = np.zeros(3)
         self._angular_accel = np.zeros(3)
+
+    # ----------------------------------------------------------------------------------------------- branching
+    def snapshot(self) -> EnvSnapshot:
+        """Everything the next steps depend on: MuJoCo's integration state (`mj_getState`: time, qpos, qvel,
+        actuator states, controls, mocap poses), the velocity controller, the step counters, the finite-difference
+        memory, the movers' start times and the noise generator. `restore` returns the env to it exactly, so a
+        "what if" branch (the nominal pilot's counterfactual flight) can be flown and undone."""
+        if self.layout is None:
+            raise RuntimeError("call reset() before snapshot()")
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        physics = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, physics, spec)
+        controller = (self.controller.forward_mps, self.controller.lateral_mps, self.controller.yaw_rate_rps,
+                      self.controller.yaw_ref, self.controller.altitude_integral)
+        python = {"steps": self.steps, "nominal_steps": self.nominal_steps, "outcome": self.outcome,
+                  "contingency_active": self.contingency_active, "props_started_s": list(self._props_started_s),
+                  "derivatives": [a.copy() for a in (self._prev_velocity, self._prev_rates, self._accel,
+                                                     self._angular_accel)],
+                  "rng": self.np_random.bit_generator.state, "last_image": self._last_image}
+        return EnvSnapshot(physics, controller, python, self._episode)
+
+    def restore(self, snapshot: EnvSnapshot) -> None:
+        """Return to `snapshot` (taken on this episode: a snapshot of another episode is refused)."""
+        if self.layout is None or snapshot.episode != self._episode:
+            raise ValueError("restore() takes a snapshot of the current episode (taken after its reset)")
+        mujoco.mj_setState(self.model, self.data, snapshot.physics, mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(self.model, self.data)
+        c = self.controller
+        c.forward_mps, c.lateral_mps, c.yaw_rate_rps, c.yaw_ref, c.altitude_integral = snapshot.controller
+        p = snapshot.python
+        self.steps, self.nominal_steps, self.outcome = p["steps"], p["nominal_steps"], p["outcome"]
+        self.contingency_active = p["contingency_active"]
+        self._props_started_s = list(p["props_started_s"])
+        self._prev_velocity, self._prev_rates, self._accel, self._angular_accel = (a.copy() for a in p["derivatives"])
+        self.np_random.bit_generator.state = p["rng"]
+        self._last_image = p["last_image"]
 
     def set_contingency_active(self, active: bool) -> None:
         """Mark the next steps as flown by a contingency policy (they do not count towards the timeout)."""
@@ -150,6 +198,7 @@ class StreetCourseEnv(gym.Env):
             car_yaw_deg=options.get("car_yaw_deg"),
         )
         mujoco.mj_resetData(self.model, self.data)
+        self._episode += 1
         self._prop_mocaps = apply_layout(self.model, self.data, self.handles, self.layout)
         self._props_started_s = [None] * len(self.layout.props)
         self._set_fog(self.layout.fog_visibility_m)
@@ -342,7 +391,8 @@ class StreetCourseEnv(gym.Env):
             self._np_random.bit_generator.state = state["np_random"]
         self.layout = state["layout"]
         if self.layout is not None:
-            self._prop_mocaps = apply_layout(self.model, self.data, self.handles, self.layout)
+            self._episode += 1
+        self._prop_mocaps = apply_layout(self.model, self.data, self.handles, self.layout)
         self._props_started_s = [None] * len(self.layout.props)
         self._set_fog(self.layout.fog_visibility_m)
         mujoco.mj_setState(self.model, self.data, state["sim_state"], mujoco.mjtState.mjSTATE_INTEGRATION)

@@ -165,7 +165,8 @@ def _collect_collision(args: argparse.Namespace) -> int:
     config = CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed, out_dir=args.out,
                                     depth=args.depth, workers=args.workers, policy_weights=args.policy_weights,
                                     depth_weights=args.depth_weights, course=args.course, backend=args.backend,
-                                    address=args.address)
+                                    address=args.address, hybrid=args.system, collision_weights=args.collision_weights,
+                                    counterfactual=args.counterfactual)
     with tqdm(unit="shard", desc="collect-collision") as bar:
         def progress(done: int, total: int) -> None:
             bar.total = total
@@ -194,7 +195,8 @@ def _train_collision(args: argparse.Namespace) -> int:
     config = TrainCollisionConfig(data=tuple(args.data), train_only=tuple(args.train_only or ()), out_dir=args.out,
                                   batches=args.batches, lr=args.lr, seed=args.seed, eval_every=args.eval_every,
                                   history=_history(args.history), select_by=args.select_by, batch_size=args.batch_size,
-                                  members=args.members, ema=args.ema, labels=args.labels)
+                                  members=args.members, ema=args.ema, labels=args.labels,
+                                  counterfactual=args.counterfactual)
     summary = train_collision(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("data", "best_score", "best_batches", "wall_s")}, indent=2))
     if args.export:
@@ -514,6 +516,13 @@ def _add_collision_commands(sub) -> None:
     _add_depth_flags(collect)
     _add_workers_flags(collect)
     collect.add_argument("--policy-weights", help="Rainbow weights for --pilot rl (name or path; default: shipped)")
+    collect.add_argument("--system", choices=["hybrid-expert", "hybrid-astar", "expert-only"], default=None,
+                         help="fly this hybrid, its predictor guarding its pilot, and store who flew and the pilot's "
+                              "intended action (the safety layer's data); default: the pilot alone")
+    collect.add_argument("--collision-weights", help="--system: the predictor guarding it (default: shipped)")
+    collect.add_argument("--counterfactual", action="store_true",
+                         help="--system: also label the steps a hand-over censors by flying the pilot from a "
+                              "snapshot of the simulator")
     _add_course_flag(collect)
     collect.set_defaults(func=_collect_collision)
 
@@ -542,6 +551,8 @@ def _add_collision_commands(sub) -> None:
     train_c.add_argument("--labels", choices=["collision", "failure"], default="collision",
                          help="what a positive step warns of: a collision within the horizon (the paper's), or "
                               "any failure (a collision or out of bounds)")
+    train_c.add_argument("--counterfactual", action="store_true",
+                         help="label the steps a hand-over censored by the stored counterfactual flights")
     train_c.add_argument("--export", help="also copy the best weights (+ sidecar) here, "
                                           "e.g. src/monoavoid/weights/collision_rl.safetensors")
     train_c.set_defaults(func=_train_collision)

@@ -63,12 +63,14 @@ FAILURES = {"collision": ("collision",), "failure": ("collision", "out_of_bounds
 """What a positive label warns of: a collision (the paper's) or any failure (a collision or leaving the track)."""
 
 
-def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS, labels: str = "collision") -> CollisionData:
+def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS, labels: str = "collision",
+                        counterfactual: bool = False) -> CollisionData:
     """All shards of one or more `collect-collision` folders, with labels for `horizon`: a step is positive when
     an event of `FAILURES[labels]` ends its episode within `horizon` steps (labels made here, at load time, from
     each episode's stored outcome, so old data serve either kind)."""
     if labels not in FAILURES:
         raise ValueError(f"labels must be one of {', '.join(FAILURES)}, got {labels!r}")
+    cf_parts: list[np.ndarray] = []
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("features", "actions", "collided", "episode", "step")}
     outcomes: dict[int, str] = {}
     for source, folder in enumerate(dirs):
@@ -84,6 +86,11 @@ def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS, labels:
             with np.load(file) as shard:
                 for key in parts:
                     parts[key].append(shard[key])
+                if counterfactual:
+                    if "cf" not in shard:
+                        raise ValueError(f"{file} holds no counterfactual labels; collect them with `monoavoid "
+                                         "collect-collision --system S --counterfactual`")
+                    cf_parts.append(shard["cf"])
                 parts["episode"][-1] = parts["episode"][-1] + (source << SOURCE_SHIFT)
                 episode = parts["episode"][-1]
                 starts = np.flatnonzero(np.r_[True, np.diff(episode) != 0])
@@ -98,5 +105,8 @@ def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS, labels:
         events = events.copy()
         events[np.flatnonzero(last)[failed]] = True
     positive = episode_labels(events, arrays["episode"], horizon)
+    if counterfactual:  # where the hand-over censored the real outcome, what the nominal pilot's own flight did
+        cf = np.concatenate(cf_parts)
+        positive = np.where(cf >= 0, cf == 1, positive)
     return CollisionData(arrays["features"], arrays["actions"].astype(np.int64), arrays["collided"].astype(bool),
                          arrays["episode"], arrays["step"], positive, outcomes)

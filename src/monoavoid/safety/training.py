@@ -72,6 +72,9 @@ class TrainCollisionConfig:
     its weights instead (Polyak averaging: after every batch, average <- ema * average + (1 - ema) * weights).
     The trained weights swing from one validation to the next (protocol F1 0.90-0.97 late in training); their
     average does not (docs/safety.md)."""
+    counterfactual: bool = False
+    """Label censored steps (hand-overs) by the counterfactual flights stored in the data (collect-collision
+    --system S --counterfactual), the others by what happened."""
     labels: str = "collision"
     """What a positive step warns of: "collision" (the paper's) or "failure" (a collision or out of bounds within
     the horizon: the safety layer's, issue 19)."""
@@ -123,7 +126,8 @@ def predict(net: AnyCollisionNet, features: np.ndarray, actions: np.ndarray, bat
 
 def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None] | None = None) -> dict:
     """Train the predictor (or, with `members` > 1, an ensemble) under `config.out_dir`; returns the summary."""
-    split = _split(config, load_collision_data(*config.data, *config.train_only, labels=config.labels))
+    split = _split(config, load_collision_data(*config.data, *config.train_only, labels=config.labels,
+                                                counterfactual=config.counterfactual))
     if config.members == 1:
         return _train_member(config, split, Path(config.out_dir), config.seed, progress)
     return _train_ensemble(config, split, progress)

@@ -1,5 +1,6 @@
 """`monoavoid collect-collision`: fly a pilot with no predictor and store, per step, the 160-vector the pilot
-saw, the paper action it chose and whether that step ended in a collision (format: `safety.data`).
+saw, the paper action it chose and whether that step ended in a collision (format: `safety.data`); or, with
+`--system`, fly a hybrid with its predictor and store what the safety layer needs (system/closed_loop.py).
 
 Shards of `episodes_per_shard` consecutive course seeds are written atomically by spawned workers, each of which
 builds its env and pilot once (`make_system`) and flies its episodes through `rollout`; a rerun with the same
@@ -19,11 +20,12 @@ from typing import Any
 import numpy as np
 
 from monoavoid.features import feature_vector
-from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_POLICY, weights_path
+from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_POLICY, DEFAULT_PREDICTOR, weights_path
 from monoavoid.safety.data import load_collision_data, shard_name, shard_ok
 from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.sim.rollout import rollout
 from monoavoid.sim.wrappers import depth_key
+from monoavoid.system.closed_loop import fly_hybrid_and_record
 from monoavoid.system.systems import DEPTHS, SystemConfig, make_system
 from monoavoid.system.workers import check_backend, run_tasks
 
@@ -31,6 +33,7 @@ log = logging.getLogger(__name__)
 MANIFEST = "manifest.json"
 FORMAT_VERSION = 1
 PILOTS = ("rl", "straight")
+HYBRIDS = ("hybrid-expert", "hybrid-astar", "expert-only")
 
 
 @dataclass(frozen=True)
@@ -52,9 +55,23 @@ class CollectCollisionConfig:
     """Where the workers run: "local" (spawned processes) or "ray" (Ray actors; docs/ray.md)."""
     address: str | None = None
     """--backend ray: the cluster to join (None: start a local Ray)."""
+    hybrid: str | None = None
+    """None: the pilot flies alone (the paper's data). "hybrid-expert", "hybrid-astar" or "expert-only": that
+    system flies, its predictor (`collision_weights`) guarding its nominal pilot (which sets `pilot`), and the
+    shards also hold who flew and the nominal pilot's intended action (system/closed_loop.py)."""
+    collision_weights: str | None = None
+    """The predictor guarding the hybrid (default: the shipped one for its nominal pilot)."""
+    counterfactual: bool = False
+    """With a hybrid: also label the censored steps by flying the nominal pilot from a snapshot."""
 
     def __post_init__(self) -> None:
         check_backend(self.backend, self.address)
+        if self.hybrid is not None:
+            if self.hybrid not in HYBRIDS:
+                raise ValueError(f"hybrid must be one of {', '.join(HYBRIDS)}, got {self.hybrid!r}")
+            object.__setattr__(self, "pilot", SystemConfig(system=self.hybrid).nominal)
+        elif self.counterfactual or self.collision_weights is not None:
+            raise ValueError("counterfactual labels and collision_weights need a hybrid to fly (--system)")
         if self.pilot not in PILOTS:
             raise ValueError(f"pilot must be one of {', '.join(PILOTS)}, got {self.pilot!r}")
         if self.depth not in DEPTHS:
@@ -64,7 +81,11 @@ class CollectCollisionConfig:
 
     @property
     def system(self) -> SystemConfig:
-        """The system that flies: the pilot alone (no predictor, no contingency)."""
+        """The system that flies: the pilot alone (no predictor, no contingency), or the hybrid."""
+        if self.hybrid is not None:
+            return SystemConfig(system=self.hybrid, depth=self.depth, policy_weights=self.policy_weights,
+                                depth_weights=self.depth_weights, collision_weights=self.collision_weights,
+                                course=self.course)
         return SystemConfig(system=self.pilot, depth=self.depth, policy_weights=self.policy_weights,
                             depth_weights=self.depth_weights, course=self.course)
 
@@ -99,7 +120,11 @@ def _collect_shard(state: tuple[Any, Any, CollectCollisionConfig], index: int) -
     first = config.seed + index * config.episodes_per_shard
     last = min(config.seed + config.episodes, first + config.episodes_per_shard)
     key = depth_key(config.depth)
-    episodes = [fly_and_record(env, pilot, seed, key) for seed in range(first, last)]
+    if config.hybrid is not None:
+        episodes = [fly_hybrid_and_record(env, pilot, seed, key, config.counterfactual)
+                    for seed in range(first, last)]
+    else:
+        episodes = [fly_and_record(env, pilot, seed, key) for seed in range(first, last)]
     return {name: np.concatenate([e[name] for e in episodes]) for name in episodes[0]}
 
 
@@ -125,6 +150,8 @@ def _resolved(config: CollectCollisionConfig) -> dict:
     values["policy_weights"] = str(policy.resolve()) if config.pilot == "rl" else None
     values["depth_weights"] = (str(weights_path(config.depth_weights or DEFAULT_DEPTH).resolve())
                                if config.depth == "estimated" else None)
+    values["collision_weights"] = (str(weights_path(config.collision_weights or DEFAULT_PREDICTOR[config.pilot])
+                                       .resolve()) if config.hybrid is not None else None)
     return values
 
 
@@ -134,7 +161,10 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
     if path.exists():
         previous = json.loads(path.read_text())
         previous.setdefault("config", {}).setdefault("course", "paper")  # older folders flew the paper's course
-        for key in ("pilot", "seed", "depth", "episodes_per_shard", "policy_weights", "depth_weights", "course"):
+        for key, before in (("hybrid", None), ("collision_weights", None), ("counterfactual", False)):
+            previous["config"].setdefault(key, before)  # older folders: the pilot alone
+        for key in ("pilot", "seed", "depth", "episodes_per_shard", "policy_weights", "depth_weights", "course",
+                    "hybrid", "collision_weights", "counterfactual"):
             if previous["config"].get(key) != wanted["config"][key]:
                 raise ValueError(f"{out} was collected with {key}={previous['config'].get(key)!r}, not "
                                  f"{wanted['config'][key]!r}; resume with the same settings or collect into a new "

@@ -1,0 +1,107 @@
+"""Safety data from the system that is guarded (issue 19): fly a hybrid with its predictor and record, per step,
+what the predictor is asked about (the nominal pilot's intended action on the features it saw), who flew, and,
+where the hand-over hides what the nominal pilot would have done, a counterfactual label.
+
+Observed labels (any step): a failure (collision or out of bounds) ends the real flight within the horizon;
+the data set's loader makes them from the stored outcome (`safety.data`, `labels="failure"`). They are
+censored where the contingency flew, or took over within the horizon: the real outcome there is the
+contingency's, not the nominal pilot's. Counterfactual labels (those steps only): snapshot the simulator
+(`StreetCourseEnv.snapshot`), fly the intended action and then the nominal pilot for up to `horizon` steps,
+note whether that fails, restore; the real flight then goes on exactly as if nothing had happened. Steps before
+a hand-over are labelled from snapshots kept for the last `horizon` nominal steps. Each counterfactual costs up
+to `horizon` env steps; the shard records how many (`cf_env_steps`).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from monoavoid.features import feature_vector
+from monoavoid.safety.labels import HORIZON_STEPS
+from monoavoid.sim.actions import nearest_paper_action
+from monoavoid.sim.rollout import CONTINGENCY, rollout
+
+FAILURES = ("collision", "out_of_bounds")
+NOT_LABELLED = -1
+
+
+def counterfactual_failure(env: Any, nominal: Any, intended: Any, horizon: int = HORIZON_STEPS) -> tuple[bool, int]:
+    """From the env's current state: fly `intended`, then `nominal.act` for up to `horizon` steps in all; whether
+    that ends in a failure, and the env steps it cost. The env is restored to where it was."""
+    base = env.unwrapped
+    mark = base.snapshot()
+    base.set_contingency_active(False)
+    action, steps, failed = intended, 0, False
+    try:
+        while steps < horizon:
+            obs, _, terminated, truncated, info = env.step(action)
+            steps += 1
+            if terminated or truncated:
+                failed = info["outcome"] in FAILURES
+                break
+            action = nominal.act(obs)
+    finally:
+        base.restore(mark)
+    return failed, steps
+
+
+def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfactual: bool = True,
+                          horizon: int = HORIZON_STEPS) -> dict[str, np.ndarray]:
+    """One episode of `hybrid` (a HybridPilot) on course `seed`. Per step: `features`, `actions` (the paper action
+    nearest the nominal pilot's intended one: what the predictor is asked about), `flown` (nearest to what was
+    flown), `controller` (1 where the contingency flew), `collided`, `episode`, `step`, `cf` (counterfactual
+    failure 0/1, or -1 where not needed); per episode `outcome` and `cf_env_steps` (what the labels cost)."""
+    base = env.unwrapped
+    nominal = hybrid.nominal
+    features: list[np.ndarray] = []
+    intended_actions: list[int] = []
+    flown: list[int] = []
+    controllers: list[int] = []
+    cf: list[int] = []
+    cost = 0
+    recent: deque[tuple[int, Any, Any]] = deque(maxlen=max(horizon - 1, 0))  # (step, snapshot, intended)
+
+    def label(step: int, snapshot: Any, intended: Any) -> None:
+        nonlocal cost
+        here = base.snapshot()
+        base.restore(snapshot)
+        failed, steps = counterfactual_failure(env, nominal, intended, horizon)
+        base.restore(here)
+        cf[step] = int(failed)
+        cost += steps
+
+    def record(obs: dict[str, np.ndarray], action: Any, controller: str) -> None:
+        nonlocal cost
+        step = len(features)
+        took_over = controller == CONTINGENCY
+        # What the nominal pilot would fly here (the hybrid asked its predictor about exactly this when the
+        # nominal pilot flew; the shipped nominal pilots are stateless, so asking again changes nothing).
+        intended = action if not took_over else nominal.act(obs)
+        features.append(feature_vector(obs[key], obs["kinematics"]))
+        intended_actions.append(nearest_paper_action(intended))
+        flown.append(nearest_paper_action(action))
+        controllers.append(int(took_over))
+        cf.append(NOT_LABELLED)
+        if not counterfactual:
+            return
+        if took_over:
+            while recent:  # the nominal steps just before a hand-over: their real outcome is now censored
+                label(*recent.popleft())
+            failed, steps = counterfactual_failure(env, nominal, intended, horizon)
+            cf[step] = int(failed)
+            cost += steps
+        elif horizon > 1:
+            recent.append((step, base.snapshot(), intended))
+
+    row = rollout(env, hybrid, seed, on_step=record)
+    n = len(features)
+    collided = np.zeros(n, bool)
+    collided[-1] = row["outcome"] == "collision"
+    return {"features": np.asarray(features, np.float32), "actions": np.asarray(intended_actions, np.int8),
+            "flown": np.asarray(flown, np.int8), "controller": np.asarray(controllers, np.int8),
+            "collided": collided, "episode": np.full(n, seed, np.int64), "step": np.arange(n, dtype=np.int32),
+            "cf": np.asarray(cf, np.int8), "outcome": np.array([row["outcome"]]),
+            "cf_env_steps": np.array([cost], np.int64)}

@@ -240,3 +240,31 @@ def test_improved_expert_breaks_a_deadlock_by_sidestepping_towards_the_middle():
     expert.start(obs_for(clear, y=-4.6))
     expert.act(obs_for(clear, y=-4.6))
     assert expert.finished  # a new episode starts with no deadlock count
+
+
+def test_the_improved_astar_keeps_a_car_that_left_the_view_beside_the_drone():
+    from monoavoid.sim.config import EnvConfig
+
+    config = EnvConfig()
+    # A car 6 m ahead, left of the centre (columns 2-6), seen while the nominal pilot flies at 3 m/s; then the
+    # drone is beside it and the camera sees open road.
+    car_ahead = depth_map(columns=range(2, 7), distance=6.0)
+    open_road = depth_map()
+    planners = {memory: AStarPlanner(config, memory=memory) for memory in (False, True)}
+    for planner in planners.values():
+        planner.reset()
+        for _ in range(9):  # 0.9 s at 3 m/s: 2.7 m on; the car's near face is then ~3.3 m ahead
+            planner.observe(obs_for(car_ahead, vx=3.0))
+        for _ in range(12):  # 1.2 s more: the drone is now beside the car, which is out of view
+            planner.observe(obs_for(open_road, vx=3.0))
+    for planner in planners.values():
+        planner.start(obs_for(open_road))  # the hand-over: a start keeps the map, an episode's reset clears it
+    forgetful = planners[False].procedure_a(obs_for(open_road))
+    remembering = planners[True].procedure_a(obs_for(open_road))
+    assert forgetful.status == "no_obstacles" and not forgetful.squares
+    assert remembering.status == "path" and remembering.squares
+    left_of_centre = [sq for sq in remembering.squares if sq.corners[:, 1].mean() > 0]
+    assert left_of_centre and min(float(sq.corners[:, 0].min()) for sq in left_of_centre) < 1.0  # beside the drone
+    assert remembering.path is not None and np.all(remembering.path[:, 1] <= 0.5)  # so the plan keeps right of it
+    planners[True].reset()
+    assert not planners[True].remembered  # a new episode starts with an empty map

@@ -312,6 +312,9 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
     _add_depth_flags(parser)
     parser.add_argument("--expert", choices=list(EXPERTS), default="improved",
                         help="contingency expert: Algorithm 1 as written (paper) or corridor-clearing (improved)")
+    parser.add_argument("--astar", choices=list(EXPERTS), default="paper",
+                        help="A* contingency: Procedures A-D on the current frame (paper) or with the squares of "
+                             "earlier frames kept by dead reckoning (improved)")
     parser.add_argument("--trigger", choices=list(TRIGGERS), default="learned",
                         help="what starts the contingency: the collision predictor or the geometric corridor stand-in")
     parser.add_argument("--trigger-range", type=float, default=8.0,
@@ -326,7 +329,8 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
 def _system_config(args: argparse.Namespace):
     from monoavoid.system.systems import SystemConfig
 
-    return SystemConfig(system=args.system, depth=args.depth, expert=args.expert, trigger=args.trigger,
+    return SystemConfig(system=args.system, depth=args.depth, expert=args.expert, astar=args.astar,
+                        trigger=args.trigger,
                         trigger_range_m=args.trigger_range, threshold=args.threshold, depth_weights=args.depth_weights,
                         policy_weights=args.policy_weights, collision_weights=args.collision_weights,
                         course=args.course)

@@ -209,11 +209,22 @@ columns see, so a path that just clears a square can still clip the car. On 40 v
 and 29 completions (docs/hybrid.md)."""
 
 
+MEMORY_BEHIND_M = 8.0
+"""How far behind the drone a remembered square is kept (a car is at most ~5 m long; a truck 8 m)."""
+MEMORY_EVERY_STEPS = 3
+"""A frame's squares are remembered every this many steps (consecutive frames see the same cars)."""
+
+
 class AStarPlanner:
-    """The appendix's A* option. `plans` keeps every Procedure A result of the current activation."""
+    """The appendix's A* option. `plans` keeps every Procedure A result of the current activation.
+
+    `memory=True` is the improved A* (as the improved expert is to Algorithm 1): Procedure C's squares of earlier
+    frames are kept, placed by dead reckoning along the street (v_x at 10 Hz) and the world y the squares are
+    already in, so a car that has left the camera's view beside the drone is still on the map Procedure D plans
+    on. It reads every frame of the episode (`observe`, which the hybrid calls on the nominal pilot's steps too)."""
 
     def __init__(self, config: EnvConfig | None = None, depth_key: str = "depth", inflate_m: float | None = None,
-                 speed_mps: float = 1.5, yaw_rate_rps: float = 0.6) -> None:
+                 speed_mps: float = 1.5, yaw_rate_rps: float = 0.6, memory: bool = False) -> None:
         self.config = config or EnvConfig()
         self.depth_key = depth_key
         self.geometry = CameraGeometry.from_config(self.config)
@@ -225,6 +236,40 @@ class AStarPlanner:
         self.plans: list[Plan] = []
         self.all_plans: list[Plan] = []  # every plan since construction, for plots
         self.activations = 0
+        self.memory = memory
+        self.odometry_m = 0.0  # dead-reckoned along the street since the episode began (memory only)
+        self.remembered: list[tuple[float, Square]] = []  # (odometry when seen, square in that frame's plan frame)
+        self._frames = 0
+
+    def reset(self) -> None:
+        """A new episode: forget the remembered squares."""
+        self.odometry_m = 0.0
+        self.remembered = []
+        self._frames = 0
+
+    def observe(self, obs: dict[str, np.ndarray]) -> None:
+        """A frame the option does not fly (the nominal pilot's): dead-reckon and remember what it shows."""
+        if self.memory:
+            self._remember(obs)
+
+    def _remember(self, obs: dict[str, np.ndarray]) -> None:
+        kin = obs["kinematics"]
+        if not (math.isfinite(float(kin[1])) and math.isfinite(float(kin[0])) and math.isfinite(float(kin[9]))):
+            return
+        self.odometry_m += float(kin[1]) * self.config.control_dt_s
+        self._frames += 1
+        if self._frames % MEMORY_EVERY_STEPS == 0:
+            depth = obs[self.depth_key]
+            if occupancy(depth).any():
+                squares = obstacle_squares(depth, self.geometry, float(kin[9]), float(kin[0]))
+                self.remembered += [(self.odometry_m, sq) for sq in squares]
+        # Forget what lies far behind: a square's far corner more than MEMORY_BEHIND_M behind the drone.
+        self.remembered = [(at, sq) for at, sq in self.remembered
+                           if at + float(sq.corners[:, 0].max()) > self.odometry_m - MEMORY_BEHIND_M]
+
+    def remembered_squares(self) -> list[Square]:
+        """The remembered squares in the current planning frame (x from the drone now, world y)."""
+        return [Square(sq.corners - np.array([self.odometry_m - at, 0.0])) for at, sq in self.remembered]
 
     @property
     def finished(self) -> bool:
@@ -247,14 +292,18 @@ class AStarPlanner:
 
     def _advance(self, obs: dict[str, np.ndarray]) -> None:
         self.x_m += float(obs["kinematics"][1]) * self.config.control_dt_s
+        if self.memory:
+            self._remember(obs)
 
     def procedure_a(self, obs: dict[str, np.ndarray]) -> Plan:
         y = float(obs["kinematics"][0])
         yaw = float(obs["kinematics"][9])
         depth = obs[self.depth_key]
-        if not occupancy(depth).any():
+        squares = obstacle_squares(depth, self.geometry, yaw, y) if occupancy(depth).any() else []
+        if self.memory:  # what earlier frames saw beside and just behind the drone, too
+            squares = squares + [sq for sq in self.remembered_squares() if float(sq.corners[:, 0].max()) > -1.0]
+        if not squares:
             return Plan("no_obstacles", origin=(self.x_m, y))
-        squares = obstacle_squares(depth, self.geometry, yaw, y)
         path, rect_depth = plan_path(squares, y, yaw, self.track_m, self.inflate_m)
         return Plan("path" if path is not None else "no_path", squares, path, rect_depth, (self.x_m, y))
 

@@ -177,7 +177,10 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
             raise ValueError(f"{csv_path} holds rows but no {path.name}, so what flew them is unknown; "
                              "evaluate into a new --csv (or delete this one)")
         saved = json.loads(path.read_text())
-        changed = [f"system.{k}" for k in sorted(wanted["system"]) if saved["system"].get(k) != wanted["system"][k]]
+        # A setting added since the rows were flown compares as its default (what flew them then).
+        defaults = asdict(SystemConfig())
+        changed = [f"system.{k}" for k in sorted(wanted["system"])
+                   if saved["system"].get(k, defaults.get(k)) != wanted["system"][k]]
         changed += [key for key in ("seed", "course") if saved.get(key) != json.loads(json.dumps(wanted[key]))]
         if changed:
             raise ValueError(f"{csv_path} was flown with other settings ({', '.join(changed)}: "

@@ -70,6 +70,8 @@ class HybridPilot:
                 self.log.activations += 1
                 self.contingency.start(obs)
             else:
+                if hasattr(self.contingency, "observe"):
+                    self.contingency.observe(obs)  # an option that maps the course sees every frame
                 self.controller = "nominal"
                 self.log.controller.append("nominal")
                 self.log.probability.append(p)

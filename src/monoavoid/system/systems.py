@@ -39,6 +39,9 @@ class SystemConfig:
     """"estimated" (the depth CNN's, the paper's system) or "true" (the env's depth)."""
     expert: str = "improved"
     """"paper" (Algorithm 1) or "improved" (corridor-clearing)."""
+    astar: str = "paper"
+    """"paper" (Procedures A-D on the current frame) or "improved" (squares of earlier frames kept by dead
+    reckoning, so a car beside the drone stays on the map)."""
     trigger: str = "learned"
     """"learned": the collision predictor (trained on the nominal pilot's flights: RL or straight line);
     "corridor": the geometric stand-in (obstacle in the drone's corridor nearer than `trigger_range_m`)."""
@@ -61,6 +64,8 @@ class SystemConfig:
             raise ValueError(f"depth must be 'estimated' or 'true', got {self.depth!r}")
         if self.expert not in EXPERTS:
             raise ValueError(f"expert must be 'paper' or 'improved', got {self.expert!r}")
+        if self.astar not in EXPERTS:
+            raise ValueError(f"astar must be 'paper' or 'improved', got {self.astar!r}")
         if self.trigger not in TRIGGERS:
             raise ValueError(f"trigger must be one of {', '.join(TRIGGERS)}, got {self.trigger!r}")
         if not 0.0 <= self.threshold <= 1.0:  # also refuses NaN
@@ -109,7 +114,7 @@ def _pilot(config: SystemConfig, env_config: EnvConfig) -> Pilot:
     if config.system in ("expert-only", "hybrid-expert"):
         contingency: Any = make_expert(config.expert, env_config, key)
     else:
-        contingency = AStarPlanner(env_config, key)
+        contingency = AStarPlanner(env_config, key, memory=config.astar == "improved")
     return HybridPilot(nominal, _trigger(config, env_config, key), contingency, config.threshold)
 
 

@@ -387,6 +387,44 @@ def _add_sweep(sub) -> None:
     sweep.set_defaults(func=_sweep, args=[])
 
 
+def _train_safety(args: argparse.Namespace) -> int:
+    from monoavoid.system.safety_rounds import SafetyRoundsConfig, train_safety
+
+    config = SafetyRoundsConfig(system=args.system, rounds=args.rounds, episodes=args.episodes,
+                                val_episodes=args.val_episodes, open_loop_data=tuple(args.open_loop_data),
+                                initial_weights=args.initial_weights, depth=args.depth, course=args.course,
+                                counterfactual=not args.observed_only, batches=args.batches, out_dir=args.out,
+                                workers=args.workers, backend=args.backend, address=args.address)
+    report = train_safety(config, progress=print)
+    for entry in report["rounds"]:
+        v = entry["validation"]
+        print(f"round {entry['round']}: completion {v['completion_rate']:.3f}, collision {v['collision_rate']:.3f}, "
+              f"out of bounds {v['out_of_bounds_rate']:.3f}  ({entry['weights']})")
+    print(f"chosen: round {report['chosen_round']} ({report['choice_rule']}); {args.out}/rounds.json")
+    return 0
+
+
+def _add_train_safety(sub) -> None:
+    safety = sub.add_parser("train-safety", help="the safety layer in rounds: fly the hybrid with the last "
+                                                 "predictor, aggregate, retrain, choose by closed-loop validation")
+    safety.add_argument("--system", choices=["hybrid-expert", "hybrid-astar", "expert-only"], default="hybrid-expert")
+    safety.add_argument("--rounds", type=int, default=2)
+    safety.add_argument("--episodes", type=int, default=1000, help="hybrid flights collected per round")
+    safety.add_argument("--val-episodes", type=int, default=200, help="closed-loop validation courses per round "
+                                                                      "(seeds 7,000,000+)")
+    safety.add_argument("--open-loop-data", nargs="+", default=["data/collision_rl"],
+                        help="round 0's data: collect-collision folders of the pilot flying alone")
+    safety.add_argument("--initial-weights", help="round 0's predictor (default: shipped)")
+    safety.add_argument("--depth", choices=["estimated", "true"], default="estimated")
+    safety.add_argument("--batches", type=int, default=20_000, help="training batches per round")
+    safety.add_argument("--observed-only", action="store_true",
+                        help="no counterfactual labels: observed outcomes only (DAgger-style)")
+    safety.add_argument("--out", default="runs/safety")
+    _add_course_flag(safety)
+    _add_workers_flags(safety)
+    safety.set_defaults(func=_train_safety)
+
+
 def _add_evaluate_suite(sub) -> None:
     from monoavoid.sim.courses import SUITE
     from monoavoid.system.suite import SUITE_SEED
@@ -606,7 +644,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_add_demo, _add_evaluate, _add_evaluate_suite, _add_plot_episodes, _add_benchmark, _add_depth_commands,
-                _add_policy_commands, _add_collision_commands, _add_sweep, _add_reproduce):
+                _add_policy_commands, _add_collision_commands, _add_train_safety, _add_sweep, _add_reproduce):
         add(sub)
     return parser
 

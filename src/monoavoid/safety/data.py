@@ -86,11 +86,8 @@ def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS, labels:
             with np.load(file) as shard:
                 for key in parts:
                     parts[key].append(shard[key])
-                if counterfactual:
-                    if "cf" not in shard:
-                        raise ValueError(f"{file} holds no counterfactual labels; collect them with `monoavoid "
-                                         "collect-collision --system S --counterfactual`")
-                    cf_parts.append(shard["cf"])
+                if counterfactual:  # a shard without them (a pilot flying alone: nothing censored) keeps its own
+                    cf_parts.append(shard["cf"] if "cf" in shard else np.full(len(shard["features"]), -1, np.int8))
                 parts["episode"][-1] = parts["episode"][-1] + (source << SOURCE_SHIFT)
                 episode = parts["episode"][-1]
                 starts = np.flatnonzero(np.r_[True, np.diff(episode) != 0])

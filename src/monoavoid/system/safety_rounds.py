@@ -1,0 +1,125 @@
+"""`monoavoid train-safety`: the safety layer trained where it is used (issue 19), in rounds.
+
+Round 0 is the predictor trained on the open-loop data (the nominal pilot flying alone; default: the shipped
+one). Round k flies the hybrid with round k-1's predictor on fresh training seeds (`collect-collision --system
+S --counterfactual`), aggregates that with every earlier round's data and the open-loop data (DAgger-style),
+and trains a new predictor on failures (collision or out of bounds within the horizon), counterfactual labels
+where a hand-over censored the real outcome. Every round's predictor is then flown in closed loop on validation
+courses (seeds 7,000,000+: never Table 6's 10,000+, never a training seed) and the round is chosen by the rule
+written down before any test course is flown (`CHOICE_RULE`), never by open-loop F1. Every step resumes from what
+it wrote (the collector's shards, the trainer's checkpoints, the evaluation's CSV); `OUT/rounds.json` holds the
+figures of every round and the choice.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from monoavoid.registry import DEFAULT_PREDICTOR, weights_path
+from monoavoid.safety.training import TrainCollisionConfig, train_collision
+from monoavoid.system.collect_collision import HYBRIDS, CollectCollisionConfig, collect_collision
+from monoavoid.system.evaluation import EvaluateConfig, evaluate
+from monoavoid.system.systems import SystemConfig
+from monoavoid.system.workers import check_backend
+from monoavoid.weights_io import atomic_write_text, git_revision
+
+CHOICE_RULE = ("the round with the highest closed-loop validation completion; on a tie the lower collision rate, "
+               "then the earlier round")
+TRAINING_SEED = 20_000_000
+"""Round k's flights start at TRAINING_SEED + (k - 1) * episodes: seeds no other collection, table or suite uses."""
+VALIDATION_SEED = 7_000_000
+
+
+@dataclass(frozen=True)
+class SafetyRoundsConfig:
+    system: str = "hybrid-expert"
+    rounds: int = 2
+    episodes: int = 1000
+    """Hybrid flights collected per round."""
+    val_episodes: int = 200
+    """Closed-loop validation courses per round (seeds VALIDATION_SEED + i)."""
+    open_loop_data: tuple[str, ...] = ("data/collision_rl",)
+    """Round 0's data: the nominal pilot flying alone (`collect-collision --pilot rl`)."""
+    initial_weights: str | None = None
+    """Round 0's predictor (default: the shipped one for the system's nominal pilot)."""
+    depth: str = "estimated"
+    course: str = "paper"
+    counterfactual: bool = True
+    batches: int = 20_000
+    history: tuple[int, ...] = ()
+    ema: float = 0.0
+    out_dir: str = "runs/safety"
+    seed: int = TRAINING_SEED
+    val_seed: int = VALIDATION_SEED
+    workers: int = 2
+    backend: str = "local"
+    address: str | None = None
+
+    def __post_init__(self) -> None:
+        check_backend(self.backend, self.address)
+        if self.system not in HYBRIDS:
+            raise ValueError(f"system must be one of {', '.join(HYBRIDS)}, got {self.system!r}")
+        if self.rounds < 0 or self.episodes < 1 or self.val_episodes < 1 or self.batches < 1:
+            raise ValueError("rounds must be >= 0 and episodes, val_episodes and batches >= 1")
+
+
+def _validate(config: SafetyRoundsConfig, weights: str, name: str) -> dict:
+    out = Path(config.out_dir) / "validation"
+    system = SystemConfig(system=config.system, depth=config.depth, collision_weights=weights, course=config.course)
+    summary = evaluate(EvaluateConfig(system=system, episodes=config.val_episodes, seed=config.val_seed,
+                                      workers=config.workers, csv_path=str(out / f"{name}.csv"),
+                                      backend=config.backend, address=config.address), out / f"{name}.json")
+    return {k: summary[k] for k in ("completion_rate", "collision_rate", "out_of_bounds_rate", "timeout_rate",
+                                    "completion_rate_se", "episode_length_mean")}
+
+
+def choose(rounds: list[dict]) -> int:
+    """`CHOICE_RULE` over the rounds' closed-loop validation figures."""
+    return min(range(len(rounds)), key=lambda k: (-rounds[k]["validation"]["completion_rate"],
+                                                  rounds[k]["validation"]["collision_rate"], k))
+
+
+def train_safety(config: SafetyRoundsConfig, progress: Callable[[str], None] | None = None) -> dict:
+    """Run (or resume) rounds 0..K; write OUT/rounds.json after each; return it."""
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    nominal = SystemConfig(system=config.system).nominal
+    weights = str(weights_path(config.initial_weights or DEFAULT_PREDICTOR[nominal]))
+    report: dict = {"config": asdict(config), "choice_rule": CHOICE_RULE, "git_revision": git_revision(),
+                    "rounds": []}
+
+    def say(message: str) -> None:
+        if progress:
+            progress(message)
+
+    say(f"round 0: {weights}, closed-loop validation on {config.val_episodes} courses")
+    report["rounds"].append({"round": 0, "weights": weights, "data": list(config.open_loop_data),
+                             "validation": _validate(config, weights, "round0")})
+    atomic_write_text(out / "rounds.json", json.dumps(report, indent=2))
+    data = list(config.open_loop_data)
+    for k in range(1, config.rounds + 1):
+        folder = out / f"data_round{k}"
+        say(f"round {k}: {config.system} with {weights} flies {config.episodes} courses into {folder}")
+        collected = collect_collision(CollectCollisionConfig(
+            hybrid=config.system, collision_weights=weights, counterfactual=config.counterfactual,
+            episodes=config.episodes, seed=config.seed + (k - 1) * config.episodes, out_dir=str(folder),
+            depth=config.depth, course=config.course, workers=config.workers, backend=config.backend,
+            address=config.address))
+        data.append(str(folder))
+        run = out / f"train_round{k}"
+        say(f"round {k}: training on {len(data)} folders into {run}")
+        summary = train_collision(TrainCollisionConfig(
+            data=tuple(data), out_dir=str(run), batches=config.batches, eval_every=min(1_000, config.batches),
+            history=config.history, ema=config.ema, labels="failure", counterfactual=config.counterfactual))
+        weights = str(run / "best.safetensors")
+        say(f"round {k}: closed-loop validation of {weights}")
+        report["rounds"].append({"round": k, "weights": weights, "data": list(data), "collected": collected,
+                                 "open_loop_best_score": summary.get("best_score"),
+                                 "validation": _validate(config, weights, f"round{k}")})
+        atomic_write_text(out / "rounds.json", json.dumps(report, indent=2))
+    report["chosen_round"] = choose(report["rounds"])
+    atomic_write_text(out / "rounds.json", json.dumps(report, indent=2))
+    return report

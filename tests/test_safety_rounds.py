@@ -1,0 +1,38 @@
+"""`monoavoid train-safety`: round 0 validated, round k collected with the last predictor, trained, validated
+in closed loop, and the round chosen by the written rule; a rerun resumes."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from monoavoid.cli import main
+from monoavoid.system.safety_rounds import choose
+from tests.synthetic import synthetic_collision_shards
+
+
+def test_the_choice_is_by_closed_loop_completion_then_collision_then_the_earlier_round():
+    def r(completion, collision):
+        return {"validation": {"completion_rate": completion, "collision_rate": collision}}
+
+    assert choose([r(0.90, 0.02), r(0.95, 0.03), r(0.95, 0.01)]) == 2
+    assert choose([r(0.95, 0.01), r(0.95, 0.01)]) == 0
+
+
+@pytest.mark.slow
+def test_one_round_of_the_safety_layer_collects_trains_validates_and_resumes(tmp_path):
+    synthetic_collision_shards(tmp_path / "open_loop")
+    argv = ["train-safety", "--system", "expert-only", "--depth", "true", "--rounds", "1", "--episodes", "2",
+            "--val-episodes", "2", "--batches", "40", "--open-loop-data", str(tmp_path / "open_loop"),
+            "--out", str(tmp_path / "safety"), "--workers", "1"]
+    assert main(argv) == 0
+    report = json.loads((tmp_path / "safety" / "rounds.json").read_text())
+    assert [r["round"] for r in report["rounds"]] == [0, 1] and report["chosen_round"] in (0, 1)
+    assert report["rounds"][1]["data"][-1].endswith("data_round1")
+    assert report["rounds"][1]["collected"]["episodes"] == 2
+    for entry in report["rounds"]:
+        assert 0 <= entry["validation"]["completion_rate"] <= 1
+    assert main(argv) == 0  # everything on disk: a rerun resumes each step and ends with the same figures
+    again = json.loads((tmp_path / "safety" / "rounds.json").read_text())
+    assert [r["validation"] for r in again["rounds"]] == [r["validation"] for r in report["rounds"]]

@@ -15,6 +15,7 @@ from monoavoid.system.collect_collision import CollectCollisionConfig, collect_c
 AHEAD = [0.0, 3.5, -3.5, 3.5, -3.5, 3.5]  # the first car (x = 20 m) straight ahead, the others aside
 
 
+@pytest.mark.slow
 def test_a_counterfactual_flight_tells_the_failure_within_the_horizon_and_undoes_itself():
     env = StreetCourseEnv()
     pilot = StraightPilot()

@@ -116,6 +116,25 @@ def test_the_episode_track_width_ends_the_episode_and_is_observed():
         env.close()
 
 
+def test_each_episode_is_drawn_in_its_own_fog_whatever_came_before():
+    """MuJoCo copies fog distances into the GL context when it is made: an episode's image must not depend on the
+    episodes before it (the first mix data set was collected with the first episode's fog everywhere)."""
+    config = EnvConfig(course=CourseConfig(fog_probability=0.7, fog_visibility_range_m=(5.0, 60.0)))
+    env = StreetCourseEnv(config)
+    try:
+        images = {seed: env.reset(seed=seed)[0]["image"] for seed in range(6)}
+        fogs = {seed: env.layout.fog_visibility_m for seed in range(6) if env.reset(seed=seed) is not None}
+    finally:
+        env.close()
+    assert len(set(fogs.values())) >= 3  # clear and at least two visibilities among them
+    for seed in (3, 5):
+        fresh = StreetCourseEnv(config)
+        try:
+            assert np.array_equal(fresh.reset(seed=seed)[0]["image"], images[seed]), (seed, fogs[seed])
+        finally:
+            fresh.close()
+
+
 def test_fog_is_drawn_per_episode_and_only_the_image_changes():
     config = EnvConfig(course=CourseConfig(fog_probability=0.5, fog_visibility_range_m=(20.0, 30.0)))
     env = StreetCourseEnv(config)

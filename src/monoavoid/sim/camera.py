@@ -83,10 +83,21 @@ class CameraRenderer:
         self.far_m = model.vis.map.zfar * extent
 
     def set_fog(self, on: bool) -> None:
-        """Render the model's fog from the next frame on (a renderer made with fog=False never does)."""
+        """Render the model's fog (`model.vis.map.fogstart/fogend`) from the next frame on, or none (a renderer
+        made with fog=False never does). MuJoCo copies the fog distances into the GL context when it is made, so
+        a change of distance between episodes is copied here too (without it every episode kept the first one's)."""
         self.fog_on = bool(on) and self.fog
         if self._context is not None:
             self._scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = int(self.fog_on)
+            extent = self.model.stat.extent
+            self._mjr.fogStart = float(self.model.vis.map.fogstart * extent)
+            self._mjr.fogEnd = float(self.model.vis.map.fogend * extent)
+            if self.fog_on:  # the context set GL's fog state once, when it was made: set it again
+                from OpenGL import GL
+
+                self._activate()
+                GL.glFogf(GL.GL_FOG_START, self._mjr.fogStart)
+                GL.glFogf(GL.GL_FOG_END, self._mjr.fogEnd)
 
     def _activate(self) -> None:
         global _current_context

@@ -60,6 +60,7 @@ def test_a_user_course_file_sets_every_section(tmp_path):
     ("[course]\nfixed_props = [{kind = 'van', x_m = 50, y_m = 9}]", r"\[course\] fixed_props: entry 0: must stand"),
     ("[course]\nfixed_props = [{kind = 'van', x = 50, y_m = 0}]", r"\[course\] fixed_props: entry 0: unknown key"),
     ("[course]\nfixed_props = ['van']", r"\[course\] fixed_props: expected a list of tables"),
+    ("[course]\nfixed_props = [{kind = ['van'], x_m = 50, y_m = 0}]", r"\[course\] fixed_props: entry 0 must be"),
     ("[course]\nfog_probability = 0.5", r"\[course\] fog_visibility_range_m: fog_probability > 0 needs"),
     ("[course]\ntrack_half_width_range_m = [3, 7]", r"\[course\] track_half_width_range_m: must lie in"),
 ])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -19,7 +20,7 @@ def test_trials_cover_every_seed_and_grid_combination_with_their_own_folder():
     name, args = plan[-1]
     assert name == "seed1_lr3e-4_batch-size64"
     assert args == ["train-collision", "--data", "d", "--lr", "3e-4", "--batch-size", "64", "--seed", "1", "--out",
-                    "runs/s/seed1_lr3e-4_batch-size64"]
+                    str(Path("runs/s").resolve() / "seed1_lr3e-4_batch-size64")]
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [

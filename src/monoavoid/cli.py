@@ -661,7 +661,7 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args))
-    except (ValueError, FileNotFoundError, RuntimeError) as error:  # WeightsError is a RuntimeError
+    except (ValueError, OSError, RuntimeError) as error:  # WeightsError is a RuntimeError; OSError: disk, paths
         print(f"monoavoid {args.command}: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -70,6 +70,9 @@ def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS, labels:
     each episode's stored outcome, so old data serve either kind)."""
     if labels not in FAILURES:
         raise ValueError(f"labels must be one of {', '.join(FAILURES)}, got {labels!r}")
+    if counterfactual and (labels != "failure" or horizon != HORIZON_STEPS):
+        raise ValueError(f"counterfactual labels say whether the nominal pilot's flight failed (a collision or out of "
+                         f"bounds) within {HORIZON_STEPS} steps: use them with labels='failure' and that horizon")
     cf_parts: list[np.ndarray] = []
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("features", "actions", "collided", "episode", "step")}
     outcomes: dict[int, str] = {}

@@ -94,6 +94,9 @@ class TrainCollisionConfig:
         object.__setattr__(self, "history", check_history(self.history))
         if self.labels not in ("collision", "failure"):
             raise ValueError(f"labels must be 'collision' or 'failure', got {self.labels!r}")
+        if self.counterfactual and self.labels != "failure":
+            raise ValueError("counterfactual labels are failure labels: use them with labels='failure' "
+                             "(train-collision --labels failure --counterfactual)")
         if self.select_by not in SELECT_BY:
             raise ValueError(f"select_by must be one of {', '.join(SELECT_BY)}, got {self.select_by!r}")
 

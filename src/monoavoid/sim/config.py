@@ -172,7 +172,7 @@ class CourseConfig:
                 extra = sorted(set(prop) - {"kind", "x_m", "y_m", "moving"})
                 _require(not extra, "fixed_props", f"entry {i}: unknown key {extra[:1]}; valid: kind, x_m, y_m, moving")
                 entry = (prop.get("kind"), prop.get("x_m"), prop.get("y_m"), bool(prop.get("moving", False)))
-            _require(len(entry) in (3, 4) and entry[0] in PROP_KINDS, "fixed_props",
+            _require(len(entry) in (3, 4) and isinstance(entry[0], str) and entry[0] in PROP_KINDS, "fixed_props",
                      f"entry {i} must be (kind, x_m, y_m[, moving]) with kind one of {', '.join(PROP_KINDS)}, "
                      f"got {list(entry)}")
             numbers_ok = all(isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)

@@ -8,7 +8,7 @@ censored where the contingency flew, or took over within the horizon: the real o
 contingency's, not the nominal pilot's. Counterfactual labels (those steps only): snapshot the simulator
 (`StreetCourseEnv.snapshot`), fly the intended action and then the nominal pilot for up to `horizon` steps,
 note whether that fails, restore; the real flight then goes on exactly as if nothing had happened. Steps before
-a hand-over are labelled from snapshots kept for the last `horizon` nominal steps. Each counterfactual costs up
+a hand-over are labelled from snapshots kept for the last `horizon` - 1 nominal steps. Each counterfactual costs up
 to `horizon` env steps; the shard records how many (`cf_env_steps`).
 """
 

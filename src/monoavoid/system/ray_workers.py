@@ -162,8 +162,11 @@ def run_tasks_ray(build: Callable[..., Any], build_args: tuple, work: Callable[[
                         ray.exceptions.ObjectLostError) as error:
                     died(slot, error)
                     continue
+                except ray.exceptions.RayTaskError as error:  # e.g. a result Ray could not serialise
+                    message, payload = "error", str(error)
                 if message == "fatal":
-                    raise WorkerStartupError(f"a worker could not start: {payload}")
+                    when = "start" if kind == "ready" else "rebuild its env and pilot after a failed task"
+                    raise WorkerStartupError(f"a worker could not {when}: {payload}")
                 if kind == "ready":
                     ready.add(slot)
                     startup_deaths = 0

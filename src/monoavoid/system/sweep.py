@@ -68,8 +68,9 @@ def trials(config: SweepConfig) -> list[tuple[str, list[str]]]:
             chosen = [(flag, value) for (flag, _), value in zip(axes, values, strict=True)]
             name = "_".join([f"seed{seed}"] + [f"{flag.lstrip('-')}{value}" for flag, value in chosen])
             extra = [item for pair in chosen for item in pair]
+            # Absolute: a trial on another machine of a Ray cluster runs in its own working directory.
             args = [config.command, *config.args, *extra, "--seed", str(seed), "--out",
-                    str(Path(config.out_dir) / name)]
+                    str(Path(config.out_dir).resolve() / name)]
             out.append((name, args))
     return out
 

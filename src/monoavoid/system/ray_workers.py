@@ -18,11 +18,10 @@ import contextlib
 import logging
 import os
 import traceback
-from collections import deque
 from collections.abc import Callable, Hashable, Sequence
 from typing import Any
 
-from monoavoid.system.workers import MAX_STARTUP_DEATHS, POLL_S, WorkerStartupError
+from monoavoid.system.workers import POLL_S, TaskLedger, WorkerStartupError
 
 log = logging.getLogger(__name__)
 RAY_VERSION = "2.61.0"
@@ -106,79 +105,43 @@ def run_tasks_ray(build: Callable[..., Any], build_args: tuple, work: Callable[[
     ray = import_ray()
     started_here = connect(address, workers)
     actor_class = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(_Worker)
-    todo: deque[Any] = deque(tasks)
+    ledger = TaskLedger(tasks, on_result)
     slots = min(workers, len(tasks))
     actors: list[Any] = [None] * slots
     calls: dict[Any, tuple[int, str, Any]] = {}  # object ref -> (slot, "ready" | "serve", task)
-    held: dict[int, Any] = {}
-    ready: set[int] = set()
-    retried: set[Any] = set()
-    pending = len(tasks)
-    startup_deaths = 0
 
     def start(slot: int) -> None:
         actors[slot] = actor_class.remote(build, build_args, work, os.getpriority(os.PRIO_PROCESS, 0))
-        ready.discard(slot)
         calls[actors[slot].ready.remote()] = (slot, "ready", None)
 
-    def failed(task: Any, error: str) -> None:
-        nonlocal pending
-        if task not in retried:
-            log.warning("task %r failed, running it once more:\n%s", task, error)
-            retried.add(task)
-            todo.append(task)
-            return
-        pending -= 1
-        on_result(task, None, error)
-
     def died(slot: int, error: BaseException) -> None:
-        nonlocal startup_deaths
-        if slot not in ready:
-            startup_deaths += 1
-            if startup_deaths >= MAX_STARTUP_DEATHS:
-                raise WorkerStartupError(f"Ray actors died while starting ({startup_deaths} in a row): {error}")
-        log.warning("Ray actor %d died (%s); starting another", slot, type(error).__name__)
+        ledger.worker_died(slot, f"{type(error).__name__}: {error}", "Ray actor")
         ray.kill(actors[slot], no_restart=True)
-        lost = held.pop(slot, None)
         start(slot)
-        if lost is not None:
-            failed(lost, f"Ray actor died: {type(error).__name__}: {error}")
-
-    def hand_out(slot: int) -> None:
-        if todo and slot in ready and slot not in held:
-            held[slot] = todo.popleft()
-            calls[actors[slot].serve.remote(held[slot])] = (slot, "serve", held[slot])
 
     try:
         for slot in range(slots):
             start(slot)
-        while pending:
+        while ledger.pending:
             done, _ = ray.wait(list(calls), num_returns=1, timeout=POLL_S)
             for ref in done:
-                slot, kind, task = calls.pop(ref)
+                slot, call, task = calls.pop(ref)
                 try:
-                    message, payload = ray.get(ref)
+                    kind, payload = ray.get(ref)
                 except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError,
                         ray.exceptions.ObjectLostError) as error:
                     died(slot, error)
                     continue
                 except ray.exceptions.RayTaskError as error:  # e.g. a result Ray could not serialise
-                    message, payload = "error", str(error)
-                if message == "fatal":
-                    when = "start" if kind == "ready" else "rebuild its env and pilot after a failed task"
-                    raise WorkerStartupError(f"a worker could not {when}: {payload}")
-                if kind == "ready":
-                    ready.add(slot)
-                    startup_deaths = 0
-                elif held.get(slot) == task:
-                    del held[slot]
-                    if message == "error":
-                        failed(task, payload)
-                    else:
-                        pending -= 1
-                        on_result(task, payload, None)
+                    kind, payload = "error", str(error)
+                if kind == "fatal" and call == "serve":
+                    raise WorkerStartupError(f"a worker could not rebuild its env and pilot after a failed task: "
+                                             f"{payload}")
+                ledger.message(slot, kind, task, payload)
             for slot in range(slots):
-                hand_out(slot)
+                task = ledger.next_task(slot)
+                if task is not None:
+                    calls[actors[slot].serve.remote(task)] = (slot, "serve", task)
     finally:
         for actor in actors:
             if actor is not None:

@@ -102,6 +102,66 @@ def check_backend(backend: str, address: str | None) -> None:
         import_ray()
 
 
+class TaskLedger:
+    """The bookkeeping both backends share (local processes, Ray actors): the tasks still to hand out, which task
+    each worker slot holds, which workers are ready, the one rerun a failed task gets, and start-up deaths in a
+    row. The backends only start workers, hand tasks over and read results; every rule lives here."""
+
+    def __init__(self, tasks: Sequence[Hashable], on_result: Callable[[Any, Any, str | None], None]) -> None:
+        self.todo: deque[Any] = deque(tasks)
+        self.held: dict[int, Any] = {}  # slot -> the task its worker holds
+        self.ready: set[int] = set()
+        self.retried: set[Any] = set()
+        self.pending = len(tasks)
+        self.startup_deaths = 0
+        self.on_result = on_result
+
+    def next_task(self, slot: int) -> Any | None:
+        """The task to hand to `slot`'s worker now, if it is ready and idle and any is left (marked as held)."""
+        if self.todo and slot in self.ready and slot not in self.held:
+            self.held[slot] = self.todo.popleft()
+            return self.held[slot]
+        return None
+
+    def failed(self, task: Any, error: str) -> None:
+        """A task failed: once more at the back of the queue, or, failed twice, reported with its error."""
+        if task not in self.retried:
+            log.warning("task %r failed, running it once more:\n%s", task, error)
+            self.retried.add(task)
+            self.todo.append(task)
+            return
+        self.pending -= 1
+        self.on_result(task, None, error)
+
+    def worker_died(self, slot: int, error: str, what: str) -> None:
+        """`slot`'s worker is gone (the caller starts another): its task, if any, fails; too many deaths in a row
+        before any worker was ready is fatal (a crash while building repeats on every restart)."""
+        if slot not in self.ready:
+            self.startup_deaths += 1
+            if self.startup_deaths >= MAX_STARTUP_DEATHS:
+                raise WorkerStartupError(f"{what} died while starting ({self.startup_deaths} in a row): {error}")
+        log.warning("%s of slot %d died (%s); starting another", what, slot, error)
+        self.ready.discard(slot)
+        lost = self.held.pop(slot, None)
+        if lost is not None:
+            self.failed(lost, f"{what} died: {error}")
+
+    def message(self, slot: int, kind: str, task: Any, payload: Any) -> None:
+        """A worker's message: "fatal" (it cannot build its state), "ready", "done" or "error" for its task."""
+        if kind == "fatal":
+            raise WorkerStartupError(f"a worker could not start: {payload}")
+        if kind == "ready":
+            self.ready.add(slot)
+            self.startup_deaths = 0
+        elif self.held.get(slot) == task:
+            del self.held[slot]
+            if kind == "error":
+                self.failed(task, payload)
+            else:
+                self.pending -= 1
+                self.on_result(task, payload, None)
+
+
 def _run_local(build: Callable[..., Any], build_args: tuple, work: Callable[[Any, Any], Any], tasks: Sequence[Hashable],
                workers: int, on_result: Callable[[Any, Any, str | None], None]) -> None:
     """Serve `tasks` on up to `workers` spawned processes; `build(*build_args)` makes each worker's state once,
@@ -114,18 +174,13 @@ def _run_local(build: Callable[..., Any], build_args: tuple, work: Callable[[Any
     if not tasks:
         return
     context = mp.get_context("spawn")
-    todo: deque[Any] = deque(tasks)
+    ledger = TaskLedger(tasks, on_result)
     slots = min(workers, len(tasks))
     # Each worker has its own task queue and its own result pipe: a worker killed while writing can leave only
     # its own pipe unusable (a shared queue's lock, held by a dead writer, would block every other worker).
     queues: list[Any] = [None] * slots
     pipes: list[Any] = [None] * slots
     processes: list[Any] = [None] * slots
-    held: dict[int, Any] = {}  # slot -> the task its worker holds
-    ready: set[int] = set()
-    retried: set[Any] = set()
-    pending = len(tasks)
-    startup_deaths = 0
 
     def start(slot: int) -> None:
         queues[slot] = context.Queue()
@@ -135,71 +190,32 @@ def _run_local(build: Callable[..., Any], build_args: tuple, work: Callable[[Any
         processes[slot].start()
         writer.close()  # the worker holds the only writing end: its death closes the pipe (EOF here)
         pipes[slot] = reader
-        ready.discard(slot)
-
-    def hand_out(slot: int) -> None:
-        if todo and slot in ready and slot not in held:
-            held[slot] = todo.popleft()
-            queues[slot].put(held[slot])
-
-    def failed(task: Any, error: str) -> None:
-        nonlocal pending
-        if task not in retried:
-            log.warning("task %r failed, running it once more:\n%s", task, error)
-            retried.add(task)
-            todo.append(task)
-            return
-        pending -= 1
-        on_result(task, None, error)
 
     def died(slot: int) -> None:
-        nonlocal startup_deaths
         process = processes[slot]
         process.join(timeout=5)
-        if slot not in ready:
-            startup_deaths += 1
-            if startup_deaths >= MAX_STARTUP_DEATHS:
-                raise WorkerStartupError(f"worker processes died while starting ({startup_deaths} in a row; "
-                                         f"last exit code {process.exitcode})")
-        log.warning("worker %d died (exit code %s); starting another", process.pid, process.exitcode)
-        lost = held.pop(slot, None)
+        ledger.worker_died(slot, f"exit code {process.exitcode}", f"worker process {process.pid}")
         start(slot)
-        if lost is not None:
-            failed(lost, f"worker process died with exit code {process.exitcode}")
-
-    def handle(slot: int, message: tuple) -> None:
-        nonlocal pending, startup_deaths
-        kind, _, task, payload = message
-        if kind == "fatal":
-            raise WorkerStartupError(f"a worker could not start: {payload}")
-        if kind == "ready":
-            ready.add(slot)
-            startup_deaths = 0
-        elif held.get(slot) == task:
-            del held[slot]
-            if kind == "error":
-                failed(task, payload)
-            else:
-                pending -= 1
-                on_result(task, payload, None)
 
     for slot in range(slots):
         start(slot)
     try:
-        while pending:
+        while ledger.pending:
             readable = set(wait(pipes, timeout=POLL_S))
             for slot in range(slots):
                 if pipes[slot] in readable:
                     try:
-                        message = pipes[slot].recv()
+                        kind, _, task, payload = pipes[slot].recv()
                     except (EOFError, OSError, pickle.UnpicklingError):  # the worker is gone (maybe mid-message)
                         died(slot)
                         continue
-                    handle(slot, message)
+                    ledger.message(slot, kind, task, payload)
                 elif not processes[slot].is_alive():
                     died(slot)
             for slot in range(slots):
-                hand_out(slot)
+                task = ledger.next_task(slot)
+                if task is not None:
+                    queues[slot].put(task)
     finally:
         for slot in range(slots):
             if processes[slot].is_alive():

@@ -72,3 +72,34 @@ def test_training_can_start_from_given_weights(tmp_path):
     train_policy(config)  # no update happens before learning_starts: the stage's best is the starting network
     best, _ = load_tensors(tmp_path / "ft" / "best_stage0.safetensors", "test")
     assert all(torch.equal(best[k], v) for k, v in start.state_dict().items() if "eps" not in k)
+
+
+@pytest.mark.slow
+def test_estimated_depth_track_inputs_train_resume_with_the_average_and_fly(tmp_path):
+    """The family recipe end to end: the depth CNN in the workers, track-edge inputs on the mix course, the
+    averaged copy checkpointed (a resume restores it, not a fresh copy) and snapshotted; the snapshot flies."""
+    import torch
+
+    from monoavoid.policy.pilot import RLPilot
+    from monoavoid.sim.env import StreetCourseEnv
+    from monoavoid.weights_io import load_tensors
+
+    out = tmp_path / "mix"
+    config = TrainPolicyConfig(depth="estimated", inputs="track", course="mix", penalty_schedule="20:60",
+                               out_dir=str(out), envs=2, learning_starts=20, eval_every=40, eval_episodes=1,
+                               checkpoint_every=1000, max_steps=40)
+    train_policy(config)
+    tensors, _ = load_tensors(out / "checkpoint.safetensors", "test")
+    ema = {k[4:]: v for k, v in tensors.items() if k.startswith("ema.")}
+    online = {k[7:]: v for k, v in tensors.items() if k.startswith("online.")}
+    assert ema and online["trunk.0.weight"].shape == (128, 162)
+    assert not torch.equal(ema["trunk.0.weight"], online["trunk.0.weight"])  # averaged, not a copy
+    assert (out / "snapshots" / "ema_steps_0000040.safetensors").exists()
+    rest = train_policy(TrainPolicyConfig(**{**config.__dict__, "max_steps": None}))
+    assert rest["env_steps"] == 60
+    pilot = RLPilot(out / "snapshots" / "steps_0000040.safetensors", depth_key="depth")
+    assert pilot.inputs == "track"
+    env = StreetCourseEnv(course="mix")
+    obs, _ = env.reset(seed=3)
+    assert env.action_space.contains(pilot.act(obs))
+    env.close()

@@ -153,3 +153,35 @@ def test_replay_buffer_saves_and_restores_past_the_wrap(tmp_path):
     np.testing.assert_allclose(wa, wb)
     with pytest.raises(ValueError, match="capacity"):
         PrioritizedReplay(40, 4).load(tmp_path / "replay.npz")
+
+
+def test_edge_features_are_the_distances_to_each_track_edge():
+    from monoavoid.features import POLICY_INPUTS, edge_features, policy_features
+
+    kinematics = np.zeros((2, 16), np.float32)
+    kinematics[:, 0] = [1.0, -4.0]  # p_y: 1 m left of the centre line, 4 m right of it
+    edges = edge_features(kinematics, np.array([[3.0], [3.0]]))
+    assert np.allclose(edges * 5.0, [[2.0, 4.0], [7.0, -1.0]])  # the second is 1 m beyond the right edge
+    obs = {"kinematics": kinematics[0], "track_half_width": np.array([3.0], np.float32)}
+    track = policy_features(np.full((9, 16), 10.0), obs, "track")
+    assert track.shape == (POLICY_INPUTS["track"],)
+    assert np.array_equal(track[:160], policy_features(np.full((9, 16), 10.0), obs, "paper"))
+    with pytest.raises(ValueError, match="policy inputs must be one of"):
+        policy_features(np.zeros((9, 16)), obs, "edges")
+
+
+def test_the_averaged_network_follows_the_online_one_at_its_decay():
+    import torch
+
+    from monoavoid.policy.agent import RainbowAgent, RainbowConfig
+
+    agent = RainbowAgent(RainbowConfig(ema_decay=0.9))
+    assert agent.ema is not None
+    before = {k: v.clone() for k, v in agent.ema.state_dict().items()}
+    with torch.no_grad():
+        for p in agent.online.parameters():
+            p.add_(1.0)
+    agent.update_ema()
+    for name, value in agent.ema.named_parameters():
+        assert torch.allclose(value, before[name] + 0.1, atol=1e-6), name
+    assert RainbowAgent(RainbowConfig(ema_decay=0.0)).ema is None

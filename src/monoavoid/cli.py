@@ -144,13 +144,16 @@ def _train_policy(args: argparse.Namespace) -> int:
 
     if args.lr is not None and not args.lr > 0:
         raise ValueError(f"--lr must be > 0 (e.g. 1e-4), got {args.lr}")
-    rainbow = RainbowConfig() if args.lr is None else RainbowConfig(learning_rate=args.lr)
+    if not 0 <= args.ema < 1:
+        raise ValueError(f"--ema must be in [0, 1) (0: no averaged copy), got {args.ema}")
+    rainbow = RainbowConfig(ema_decay=args.ema, **({} if args.lr is None else {"learning_rate": args.lr}))
 
     config = TrainPolicyConfig(depth=args.depth, penalty_schedule=args.penalty_schedule, out_dir=args.out,
                                envs=args.envs, seed=args.seed, eval_every=args.eval_every,
                                eval_episodes=args.eval_episodes,
                                max_steps=args.steps, init_weights=args.init_weights,
-                               rainbow=rainbow, course=args.course)
+                               rainbow=rainbow, course=args.course, inputs=args.inputs,
+                               depth_weights=args.depth_weights)
     summary = train_policy(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps")},
                      indent=2))
@@ -530,6 +533,14 @@ def _add_policy_commands(sub) -> None:
                                                "instead of from scratch")
     policy.add_argument("--lr", type=float,
                         help="Adam learning rate (default: RainbowConfig's 5e-4; lower for a fine-tune)")
+    policy.add_argument("--inputs", choices=["paper", "track"], default="paper",  # features.POLICY_INPUTS
+                        help="what the network reads: the paper's 160-vector, or 'track': + the distances to the "
+                             "track's edges (for courses of varying width, e.g. --course mix)")
+    policy.add_argument("--ema", type=float, default=0.9995,  # RainbowConfig.ema_decay
+                        help="decay per update of the averaged copy of the network kept beside it (snapshots/"
+                             "ema_*); 0: none")
+    policy.add_argument("--depth-weights",
+                        help="depth CNN for --depth estimated (name or path; default: the shipped one)")
     _add_course_flag(policy)
     policy.set_defaults(func=_train_policy)
 

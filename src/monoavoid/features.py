@@ -1,4 +1,6 @@
-"""The 160-vector the policy and the collision predictor read: normalised depth (144) + normalised kinematics (16)."""
+"""What the networks read. The paper's 160-vector: normalised depth (144) + normalised kinematics (16), read by
+the shipped policies and every collision predictor. Policies trained on the course family (issue 18) may also read
+the track's edges (`POLICY_INPUTS["track"]`): on a street of another width p_y alone cannot say where they are."""
 
 from __future__ import annotations
 
@@ -10,6 +12,11 @@ from monoavoid.sim.env import KINEMATICS_BOUND
 # p_y (track half width), v (3 m/s), a, angles, rates, angular accelerations.
 KINEMATICS_SCALE = np.array([5, 3, 3, 1, 5, 5, 5, 0.5, 0.5, 1.0, 2, 2, 2, 20, 20, 20], np.float32)
 assert KINEMATICS_SCALE.shape == KINEMATICS_BOUND.shape
+EDGE_SCALE_M = 5.0  # the paper's track half width, as for p_y
+
+# Policy input sets -> vector length. "paper": the 160-vector; "track": + the distance to the left and right
+# track edges (half width -/+ p_y, metres / EDGE_SCALE_M), from the observation's `track_half_width`.
+POLICY_INPUTS = {"paper": 160, "track": 162}
 
 
 def feature_vector(depth_m: np.ndarray, kinematics: np.ndarray, max_depth_m: float = 30.0) -> np.ndarray:
@@ -18,3 +25,28 @@ def feature_vector(depth_m: np.ndarray, kinematics: np.ndarray, max_depth_m: flo
     depth = np.clip(np.asarray(depth_m, np.float32), 0, max_depth_m) * (2 / max_depth_m) - 1
     kin = np.clip(np.asarray(kinematics, np.float32) / KINEMATICS_SCALE, -5, 5)
     return np.concatenate([depth.reshape(*depth.shape[:-2], -1), kin], axis=-1).astype(np.float32)
+
+
+def edge_features(kinematics: np.ndarray, track_half_width_m: np.ndarray) -> np.ndarray:
+    """(..., 16) kinematics and (..., 1) half width -> (..., 2) float32: the drone's distance to the left
+    (+y) and the right (-y) track edge, / EDGE_SCALE_M, clipped to [-5, 5] (negative: beyond the edge)."""
+    p_y = np.asarray(kinematics, np.float32)[..., :1]
+    half = np.asarray(track_half_width_m, np.float32).reshape(p_y.shape)
+    return np.clip(np.concatenate([half - p_y, half + p_y], axis=-1) / EDGE_SCALE_M, -5, 5).astype(np.float32)
+
+
+def check_policy_inputs(inputs: str) -> int:
+    """The vector length of a policy input set, or ValueError naming the known ones."""
+    if inputs not in POLICY_INPUTS:
+        raise ValueError(f"policy inputs must be one of {sorted(POLICY_INPUTS)}, got {inputs!r}")
+    return POLICY_INPUTS[inputs]
+
+
+def policy_features(depth_m: np.ndarray, obs: dict[str, np.ndarray], inputs: str = "paper") -> np.ndarray:
+    """The vector a policy with input set `inputs` reads, from a depth map (the true or the estimated one)
+    and the observation's kinematics (and, for "track", its `track_half_width`)."""
+    check_policy_inputs(inputs)
+    base = feature_vector(depth_m, obs["kinematics"])
+    if inputs == "paper":
+        return base
+    return np.concatenate([base, edge_features(obs["kinematics"], obs["track_half_width"])], axis=-1)

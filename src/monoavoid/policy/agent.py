@@ -33,6 +33,9 @@ class RainbowConfig:
     priority_alpha: float = 0.5
     priority_beta: float = 0.4
     seed: int = 0
+    ema_decay: float = 0.9995
+    """Polyak average of the online network kept beside it (`ema`), per update: w <- d w + (1 - d) w_online
+    (time constant 1 / (1 - d) = 2000 updates); 0 keeps none. Evaluated and shippable beside the raw network."""
 
 
 class RainbowAgent:
@@ -44,6 +47,7 @@ class RainbowAgent:
         self.target.set_noise(False)
         self.support = torch.linspace(config.v_min, config.v_max, config.atoms)
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate, eps=1.5e-4)
+        self.ema = copy.deepcopy(self.online) if config.ema_decay > 0 else None
         self.updates = 0
 
     def q_values(self, features: torch.Tensor, net: RainbowNet | None = None) -> torch.Tensor:
@@ -88,11 +92,25 @@ class RainbowAgent:
         torch.nn.utils.clip_grad_norm_(self.online.parameters(), 10.0)
         self.optimizer.step()
         replay.update_priorities(index, per_sample.detach().numpy())
+        self.update_ema()
         self.updates += 1
         if self.updates % cfg.target_update_steps == 0:
             self.sync_target()
         return {"loss": float(loss.detach()),
                 "q_mean": float((torch.exp(log_probs).detach() * self.support).sum(-1).mean())}
+
+    @torch.no_grad()
+    def update_ema(self) -> None:
+        if self.ema is None:
+            return
+        decay = self.config.ema_decay
+        for averaged, online in zip(self.ema.parameters(), self.online.parameters(), strict=True):
+            averaged.mul_(decay).add_(online, alpha=1 - decay)
+
+    def reset_ema(self) -> None:
+        """The average restarts at the online network (a new stage starts from a loaded policy)."""
+        if self.ema is not None:
+            self.ema.load_state_dict(self.online.state_dict())
 
     def sync_target(self) -> None:
         self.target.load_state_dict(self.online.state_dict())

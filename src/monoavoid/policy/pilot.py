@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from monoavoid.features import feature_vector
+from monoavoid.features import check_policy_inputs, policy_features
 from monoavoid.policy.network import RainbowNet
 from monoavoid.registry import load_weights
 from monoavoid.sim.actions import paper_action_to_velocity, velocity_action
@@ -23,9 +23,11 @@ class RLPilot:
     def __init__(self, weights: str | Path = "policy", depth_key: str = "depth") -> None:
         """`weights`: a registered name (`monoavoid.list_weights("rainbow policy")`) or a .safetensors path."""
         loaded = load_weights(weights, TRAIN_COMMAND)
-        rainbow = loaded.sidecar.get("config", {}).get("rainbow", {})
+        config = loaded.sidecar.get("config", {})
+        rainbow = config.get("rainbow", {})
         self.support = torch.linspace(rainbow.get("v_min", -25.0), rainbow.get("v_max", 35.0), rainbow.get("atoms", 51))
-        self.net = RainbowNet(atoms=len(self.support))
+        self.inputs = config.get("inputs", "paper")  # what it was trained to read (policies before issue 18: paper)
+        self.net = RainbowNet(check_policy_inputs(self.inputs), atoms=len(self.support))
         try:
             self.net.load_state_dict(loaded.tensors)
         except RuntimeError as error:
@@ -42,7 +44,7 @@ class RLPilot:
     @torch.no_grad()
     def expected_returns(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """(4,) float32: each paper action's expected return under the C51 distribution, sum_i z_i p_i."""
-        features = torch.from_numpy(feature_vector(obs[self.depth_key], obs["kinematics"]))[None]
+        features = torch.from_numpy(policy_features(obs[self.depth_key], obs, self.inputs))[None]
         return (self.net(features) * self.support).sum(-1)[0].numpy()  # [4]
 
     def paper_action(self, obs: dict[str, np.ndarray]) -> int:

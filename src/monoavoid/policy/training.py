@@ -1,10 +1,12 @@
 """`monoavoid train-policy`: Rainbow on the paper's Discrete(4) street course, with the lambda curriculum.
 
-Env workers run in spawned processes (gymnasium AsyncVectorEnv); with `--depth estimated` the depth CNN runs
-once per step on all workers' images in this process. Greedy evaluation on fixed held-out seeds every
-`eval_every` steps keeps the best checkpoint (the surrogate study saw greedy completion swing between 0.2 and
-1.0 from one evaluation to the next). Checkpoints (network, optimiser, counters, stage) are written atomically
-and resume after a kill, with the replay buffer saved beside them (`save_replay`).
+Env workers run in spawned processes (gymnasium AsyncVectorEnv); with `--depth estimated` each worker runs the
+depth CNN on its own image and ships only the 9x16 estimate, and the gradient updates run while the workers step
+(`step_async` / `step_wait`): on 2 cores that took 32 env steps/s to 46 (docs/policy.md). Greedy evaluation on
+fixed held-out seeds every `eval_every` steps keeps the best checkpoint (the surrogate study saw greedy
+completion swing between 0.2 and 1.0 from one evaluation to the next). Checkpoints (network, optimiser,
+counters, stage) are written atomically and resume after a kill, with the replay buffer saved beside them
+(`save_replay`).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from monoavoid.features import feature_vector
+from monoavoid.features import check_policy_inputs, policy_features
 from monoavoid.policy.agent import RainbowAgent, RainbowConfig
 from monoavoid.policy.replay import PrioritizedReplay
 from monoavoid.sim.rollout import rollout
@@ -83,9 +85,13 @@ class TrainPolicyConfig:
     rainbow: RainbowConfig = RainbowConfig()
     course: str = "paper"
     """The course trained on (and greedily evaluated on): a shipped course name or a .toml course file."""
+    inputs: str = "paper"
+    """What the network reads (`monoavoid.features.POLICY_INPUTS`): "paper", the 160-vector; "track", + the
+    distances to the track's edges (for a course family whose track width varies)."""
 
     def __post_init__(self) -> None:
         parse_schedule(self.penalty_schedule)
+        check_policy_inputs(self.inputs)
         if self.depth not in ("true", "estimated"):
             raise ValueError(f"depth must be 'true' or 'estimated', got {self.depth!r}")
         if self.envs < 1:
@@ -93,7 +99,8 @@ class TrainPolicyConfig:
 
 
 class _DropImage(gym.ObservationWrapper):
-    """With true depth the policy never reads the image: do not ship 110 kB per step between processes."""
+    """The policy never reads the image (with estimated depth the worker has already turned it into
+    `depth_estimate`): do not ship 110 kB per step between processes."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
@@ -105,41 +112,53 @@ class _DropImage(gym.ObservationWrapper):
         return {k: v for k, v in observation.items() if k != "image"}
 
 
-def _make_env(penalty: float, keep_image: bool, course: str = "paper") -> Callable[[], gym.Env]:
+def _make_env(penalty: float, depth: str, depth_weights: str | None, course: str = "paper") -> Callable[[], gym.Env]:
     def thunk() -> gym.Env:
         import monoavoid  # noqa: F401 - GL backend in the worker
         from monoavoid.sim.env import StreetCourseEnv
 
-        env = StreetCourseEnv(course=course, action_mode="discrete", collision_penalty=penalty)
-        return env if keep_image else _DropImage(env)
+        env: gym.Env = StreetCourseEnv(course=course, action_mode="discrete", collision_penalty=penalty)
+        if depth == "estimated":
+            from monoavoid.perception.estimator import with_estimated_depth
+
+            torch.set_num_threads(1)
+            env = with_estimated_depth(env, depth_weights)
+        return _DropImage(env)
 
     return thunk
 
 
 class _DepthSource:
-    def __init__(self, depth: str, weights: str | None = None) -> None:
+    """Features from observations that carry the depth the policy reads: `depth_estimate` where the env computed
+    it (the training workers), else the true `depth` or, given an `estimator`, the estimate of `image`."""
+
+    def __init__(self, depth: str, weights: str | None = None, inputs: str = "paper", in_env: bool = False) -> None:
         self.estimator = None
-        if depth == "estimated":
+        self.inputs = inputs
+        self.key = "depth_estimate" if depth == "estimated" and in_env else "depth"
+        if depth == "estimated" and not in_env:
             from monoavoid.perception.estimator import DepthEstimator
 
-            self.estimator = DepthEstimator(weights)
+            self.estimator = DepthEstimator(weights, threads=1)
 
     def features(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        depth = obs["depth"] if self.estimator is None else self.estimator(obs["image"])
-        return feature_vector(depth, obs["kinematics"])
+        depth = obs[self.key] if self.estimator is None else self.estimator(obs["image"])
+        return policy_features(depth, obs, self.inputs)
 
 
 _EVAL_WORKER: dict = {}
 
 
-def _init_eval_worker(depth: str, depth_weights: str | None, penalty: float, atoms: int, course: str) -> None:
+def _init_eval_worker(depth: str, depth_weights: str | None, penalty: float, atoms: int, course: str,
+                      inputs: str) -> None:
     import monoavoid  # noqa: F401 - GL backend in the worker
     from monoavoid.policy.network import RainbowNet
     from monoavoid.sim.env import StreetCourseEnv
 
     torch.set_num_threads(1)
     _EVAL_WORKER.update(env=StreetCourseEnv(course=course, action_mode="discrete", collision_penalty=penalty),
-                        source=_DepthSource(depth, depth_weights), net=RainbowNet(atoms=atoms))
+                        source=_DepthSource(depth, depth_weights, inputs),
+                        net=RainbowNet(check_policy_inputs(inputs), atoms=atoms))
 
 
 class _GreedyPilot:
@@ -166,16 +185,19 @@ def _eval_episode(task: tuple[int, dict, list[float]]) -> tuple[str, int]:
     return row["outcome"], row["steps"]
 
 
-def greedy_evaluation(agent: RainbowAgent, config: TrainPolicyConfig, penalty: float, episodes: int, seed: int) -> dict:
-    """Greedy (noise off) episodes on course seeds seed .. seed + episodes - 1, in `config.envs` spawned workers
-    (the training workers idle meanwhile, so the evaluation costs wall-clock, not extra cores)."""
+def greedy_evaluation(agent: RainbowAgent, config: TrainPolicyConfig, penalty: float, episodes: int, seed: int,
+                      net: torch.nn.Module | None = None) -> dict:
+    """Greedy (noise off) episodes of `net` (default: the online network) on course seeds seed .. seed +
+    episodes - 1, in `config.envs` spawned workers (the training workers idle meanwhile, so the evaluation costs
+    wall-clock, not extra cores)."""
     import multiprocessing as mp
 
-    weights = {k: v.detach().clone() for k, v in agent.online.state_dict().items()}
+    weights = {k: v.detach().clone() for k, v in (net or agent.online).state_dict().items()}
     support = agent.support.tolist()
     context = mp.get_context("spawn")
     with context.Pool(min(config.envs, episodes), initializer=_init_eval_worker,
-                      initargs=(config.depth, config.depth_weights, penalty, len(support), config.course)) as pool:
+                      initargs=(config.depth, config.depth_weights, penalty, len(support), config.course,
+                                config.inputs)) as pool:
         results = pool.map(_eval_episode, [(seed + i, weights, support) for i in range(episodes)], chunksize=1)
     outcomes = [o for o, _ in results]
     completed = [n for o, n in results if o == "completed"]
@@ -210,7 +232,8 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stages = parse_schedule(config.penalty_schedule)
-    agent = RainbowAgent(config.rainbow)
+    inputs = check_policy_inputs(config.inputs)
+    agent = RainbowAgent(config.rainbow, inputs)
     state: dict[str, Any] = {"stage": 0, "stage_steps": 0, "env_steps": 0, "updates": 0, "episodes": 0,
                              "wall_s": 0.0, "best_score": list(NO_SCORE), "first_80_steps": None, "evaluations": []}
     checkpoint = out / "checkpoint.safetensors"
@@ -218,6 +241,9 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         tensors, meta = load_tensors(checkpoint, f"monoavoid train-policy --out {out}")
         agent.online.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("online.")})
         agent.target.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("target.")})
+        if agent.ema is not None:
+            ema = {k[4:]: v for k, v in tensors.items() if k.startswith("ema.")}
+            agent.ema.load_state_dict(ema) if ema else agent.reset_ema()  # checkpoints before the average
         restore_optimizer(agent.optimizer, tensors, meta["optimizer"])
         for group in agent.optimizer.param_groups:  # the configured rate, not the saved one (train-policy --lr)
             group["lr"] = config.rainbow.learning_rate
@@ -230,9 +256,10 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
                                   "a policy .safetensors, e.g. src/monoavoid/weights/policy.safetensors")
         agent.online.load_state_dict(weights)
         agent.target.load_state_dict(weights)
+        agent.reset_ema()
         log.info("starting from %s", config.init_weights)
-    source = _DepthSource(config.depth, config.depth_weights)
-    replay = PrioritizedReplay(config.replay_capacity, 160, config.rainbow.priority_alpha, seed=config.seed)
+    source = _DepthSource(config.depth, config.depth_weights, config.inputs, in_env=True)
+    replay = PrioritizedReplay(config.replay_capacity, inputs, config.rainbow.priority_alpha, seed=config.seed)
     replay_path = out / "replay.npz"
     if checkpoint.exists() and replay_path.exists():
         replay.load(replay_path)
@@ -246,6 +273,8 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         opt_tensors, opt_meta = optimizer_tensors(agent.optimizer)
         tensors = {**{f"online.{k}": v for k, v in agent.online.state_dict().items()},
                    **{f"target.{k}": v for k, v in agent.target.state_dict().items()}, **opt_tensors}
+        if agent.ema is not None:
+            tensors.update({f"ema.{k}": v for k, v in agent.ema.state_dict().items()})
         if config.save_replay:
             # first: a kill between the two leaves a buffer older than the checkpoint, never newer
             replay.save(replay_path)
@@ -256,7 +285,7 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
 
     while state["stage"] < len(stages) and budget_left():
         penalty, stage_length = stages[state["stage"]]
-        envs = gym.vector.AsyncVectorEnv([_make_env(penalty, config.depth == "estimated", config.course)
+        envs = gym.vector.AsyncVectorEnv([_make_env(penalty, config.depth, config.depth_weights, config.course)
                                           for _ in range(config.envs)],
                                          context="spawn",
                                          autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
@@ -269,7 +298,17 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         try:
             while state["stage_steps"] < stage_length and budget_left():
                 actions = agent.act(features, explore=True)
-                obs, rewards, terminated, truncated, infos = envs.step(actions)
+                envs.step_async(actions)
+                # The updates of this step run while the workers step (they read the replay as of the last step).
+                if len(replay) >= config.learning_starts and (state["env_steps"] + config.envs) % config.train_every \
+                        < config.envs:
+                    for _ in range(max(1, config.envs // config.train_every)):
+                        stats = agent.learn(replay, beta=min(1.0, 0.4 + 0.6 * state["env_steps"] / 500_000))
+                        state["updates"] += 1
+                    if state["updates"] % 200 == 0:
+                        writer.add_scalar("losses/loss", stats["loss"], state["env_steps"])
+                        writer.add_scalar("charts/q_mean", stats["q_mean"], state["env_steps"])
+                obs, rewards, terminated, truncated, infos = envs.step_wait()
                 next_features = source.features(obs)
                 done = terminated | truncated
                 final = next_features.copy()
@@ -300,13 +339,6 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
                 features = next_features
                 state["env_steps"] += config.envs
                 state["stage_steps"] += config.envs
-                if len(replay) >= config.learning_starts and state["env_steps"] % config.train_every < config.envs:
-                    for _ in range(max(1, config.envs // config.train_every)):
-                        stats = agent.learn(replay, beta=min(1.0, 0.4 + 0.6 * state["env_steps"] / 500_000))
-                        state["updates"] += 1
-                    if state["updates"] % 200 == 0:
-                        writer.add_scalar("losses/loss", stats["loss"], state["env_steps"])
-                        writer.add_scalar("charts/q_mean", stats["q_mean"], state["env_steps"])
                 if state["env_steps"] % 1000 < config.envs and returns:
                     writer.add_scalar("charts/episode_return", float(np.mean(returns)), state["env_steps"])
                     writer.add_scalar("charts/completion_rate", float(np.mean(completions)), state["env_steps"])
@@ -322,6 +354,10 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
                     save_tensors(out / "snapshots" / f"steps_{state['env_steps']:07d}.safetensors",
                                  agent.online.state_dict(),
                                  {"config": asdict(config), "evaluation": evaluation, "penalty": penalty})
+                    if agent.ema is not None:  # the average beside it, for the same later selection
+                        save_tensors(out / "snapshots" / f"ema_steps_{state['env_steps']:07d}.safetensors",
+                                     agent.ema.state_dict(), {"config": asdict(config), "penalty": penalty,
+                                                              "ema_decay": config.rainbow.ema_decay})
                     if selection_score(evaluation) > tuple(state["best_score"]):
                         state["best_score"] = list(selection_score(evaluation))
                         save_tensors(out / f"best_stage{state['stage']}.safetensors", agent.online.state_dict(),
@@ -348,6 +384,7 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
             weights, _ = load_tensors(best, f"monoavoid train-policy --out {out}")
             agent.online.load_state_dict(weights)
             agent.target.load_state_dict(weights)
+            agent.reset_ema()
         state["stage"] += 1
         state["stage_steps"] = 0
         state["best_score"] = list(NO_SCORE)  # each stage keeps its own best

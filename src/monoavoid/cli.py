@@ -240,10 +240,27 @@ def _eval_collision(args: argparse.Namespace) -> int:
 
 
 def _export_policy(args: argparse.Namespace) -> int:
-    from monoavoid.policy.training import export_policy
+    from monoavoid.policy.training import export_policy, export_snapshot
 
     evaluation = json.loads(Path(args.eval_json).read_text()) if args.eval_json else None
-    print(export_policy(args.run, args.stage, args.dest, evaluation))
+    if args.snapshot:
+        selection = json.loads(Path(args.selection).read_text()) if args.selection else None
+        print(export_snapshot(args.snapshot, args.dest, selection, evaluation))
+    else:
+        print(export_policy(args.run, args.stage, args.dest, evaluation))
+    return 0
+
+
+def _select_policy(args: argparse.Namespace) -> int:
+    from monoavoid.system.select_policy import SelectPolicyConfig, select_policy
+
+    config = SelectPolicyConfig(runs=tuple(args.runs), courses=tuple(args.courses), episodes=args.episodes,
+                                seed=args.seed, top=args.top, depth_weights=args.depth_weights, out_dir=args.out,
+                                workers=args.workers, backend=args.backend, address=args.address,
+                                extra=tuple(args.extra))
+    result = select_policy(config)
+    print((Path(args.out) / "selection.md").read_text())
+    print(f"chosen: {result['chosen']}")
     return 0
 
 
@@ -550,7 +567,23 @@ def _add_policy_commands(sub) -> None:
     export_p.add_argument("--stage", type=int, default=2, help="curriculum stage (0: first lambda)")
     export_p.add_argument("--dest", default="src/monoavoid/weights/policy.safetensors")
     export_p.add_argument("--eval-json", help="`evaluate` summary JSON to record in the sidecar")
+    export_p.add_argument("--snapshot", help="export this kept snapshot (runs/X/snapshots/steps_* or ema_steps_*, "
+                                             "e.g. the one select-policy chose) instead of a stage's best")
+    export_p.add_argument("--selection", help="with --snapshot: select-policy's selection.json, for the sidecar")
     export_p.set_defaults(func=_export_policy)
+
+    select = sub.add_parser("select-policy", help="fly the best snapshots of training runs (and their averaged "
+                                                  "twins) on validation courses; choose by the written rule")
+    select.add_argument("--runs", nargs="*", default=[], help="train-policy --out folders")
+    select.add_argument("--extra", nargs="*", default=[], help="more policy weights files to fly beside them")
+    select.add_argument("--courses", nargs="+", default=["paper", "mix"])
+    select.add_argument("--episodes", type=int, default=100, help="validation courses per course")
+    select.add_argument("--seed", type=int, default=5_500_000, help="first validation course seed")
+    select.add_argument("--top", type=int, default=3, help="snapshots per run, by in-training evaluation")
+    select.add_argument("--depth-weights", help="depth CNN to fly on (default: each candidate's training one)")
+    select.add_argument("--out", default="out/select_policy")
+    _add_workers_flags(select)
+    select.set_defaults(func=_select_policy)
 
     curve = sub.add_parser("learning-curve", help="plot greedy completion vs env steps from policy sidecars")
     curve.add_argument("weights", nargs="+",

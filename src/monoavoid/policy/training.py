@@ -423,3 +423,31 @@ def export_policy(run_dir: str | Path, stage: int, dest: str | Path, evaluation:
     if evaluation is not None:
         sidecar["evaluation"] = evaluation
     return save_tensors(dest, tensors, sidecar)
+
+
+def export_snapshot(snapshot: str | Path, dest: str | Path, selection: dict | None = None,
+                    evaluation: dict | None = None) -> Path:
+    """Copy a kept snapshot (`snapshots/steps_*` or its averaged twin `ema_steps_*`, e.g. the one
+    `monoavoid select-policy` chose) to `dest`, with a sidecar like `export_policy`'s plus the selection record."""
+    import platform
+
+    snapshot = Path(snapshot)
+    run_dir = snapshot.parent.parent
+    how = f"monoavoid train-policy --out {run_dir}"
+    tensors, meta = load_tensors(snapshot, how)
+    _, checkpoint = load_tensors(run_dir / "checkpoint.safetensors", how)
+    state = checkpoint["state"]
+    config = meta["config"]
+    sidecar = {
+        "config": config, "depth": config["depth"], "penalty": meta["penalty"],
+        "averaged": snapshot.name.startswith("ema_"), "ema_decay": meta.get("ema_decay"),
+        "selected_at_env_steps": int(snapshot.stem.rsplit("_", 1)[1]), "snapshot": str(snapshot),
+        "selection": selection, "training_evaluations": state["evaluations"],
+        "training_env_steps_run": state["env_steps"], "training_wall_clock_s": state["wall_s"],
+        "first_80_steps": state.get("first_80_steps"),
+        "machine": f"{os.cpu_count()} cores {platform.processor() or platform.machine()}, torch {torch.__version__}",
+        "git_revision": git_revision(),
+    }
+    if evaluation is not None:
+        sidecar["evaluation"] = evaluation
+    return save_tensors(dest, tensors, sidecar)

@@ -64,3 +64,19 @@ def test_select_policy_flies_every_candidate_and_exports_the_choice(tmp_path):
     sidecar = json.loads(dest.with_suffix(".json").read_text())
     assert sidecar["selected_at_env_steps"] == 2000 and sidecar["selection"]["chosen"] == result["chosen"]
     RLPilot(dest)
+
+
+def test_learning_curve_reads_a_run_folder_and_draws_the_validation(tmp_path):
+    from monoavoid.cli import main
+
+    run = _fake_run(tmp_path, [0.5])
+    evaluations = [{"env_steps": s, "completion_rate": c, "collision_rate": 0.1, "penalty": p}
+                   for s, c, p in [(1000, 0.5, 20.0), (2000, 0.7, 30.0)]]
+    save_tensors(run / "checkpoint.safetensors", {"x": torch.zeros(1)},
+                 {"state": {"evaluations": evaluations, "env_steps": 2000, "wall_s": 1.0}})
+    selection = tmp_path / "selection.json"
+    selection.write_text(json.dumps({"candidates": [
+        {"weights": str(run / "snapshots" / "ema_steps_0001000.safetensors"), "completion_mean": 0.6}]}))
+    out = tmp_path / "curve.png"
+    assert main(["learning-curve", f"seed 0={run}", "--selection", str(selection), "--out", str(out)]) == 0
+    assert out.stat().st_size > 10_000

@@ -271,9 +271,14 @@ def _learning_curve(args: argparse.Namespace) -> int:
     runs = {}
     for item in args.weights:
         label, _, path = item.rpartition("=")
-        _, sidecar = load_tensors(path, "monoavoid export-policy")
-        runs[label or Path(path).stem] = sidecar["training_evaluations"]
-    print(plot_learning_curve(runs, args.out))
+        if Path(path).is_dir():  # a train-policy --out folder, finished or still running
+            _, meta = load_tensors(Path(path) / "checkpoint.safetensors", f"monoavoid train-policy --out {path}")
+            runs[label or Path(path).name] = meta["state"]["evaluations"]
+        else:
+            _, sidecar = load_tensors(path, "monoavoid export-policy")
+            runs[label or Path(path).stem] = sidecar["training_evaluations"]
+    validation = json.loads(Path(args.selection).read_text())["candidates"] if args.selection else None
+    print(plot_learning_curve(runs, args.out, validation))
     return 0
 
 
@@ -587,7 +592,10 @@ def _add_policy_commands(sub) -> None:
 
     curve = sub.add_parser("learning-curve", help="plot greedy completion vs env steps from policy sidecars")
     curve.add_argument("weights", nargs="+",
-                       help="LABEL=path/to/policy.safetensors (its sidecar holds the evaluations)")
+                       help="LABEL=path/to/policy.safetensors (its sidecar holds the evaluations) or "
+                            "LABEL=runs/DIR (a train-policy --out folder: its checkpoint's evaluations)")
+    curve.add_argument("--selection", help="select-policy's selection.json: its candidates' validation completion "
+                                           "is drawn at their env steps")
     curve.add_argument("--out", default="out/learning_curve.png")
     curve.set_defaults(func=_learning_curve)
 

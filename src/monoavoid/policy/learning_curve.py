@@ -8,8 +8,10 @@ from pathlib import Path
 from monoavoid.figures import pyplot, save_figure
 
 
-def plot_learning_curve(runs: dict[str, list[dict]], path: str | Path) -> Path:
-    """`runs`: label -> training evaluations (dicts with env_steps, completion_rate, collision_rate, penalty)."""
+def plot_learning_curve(runs: dict[str, list[dict]], path: str | Path, validation: list[dict] | None = None) -> Path:
+    """`runs`: label -> training evaluations (dicts with env_steps, completion_rate, collision_rate, penalty);
+    `validation`: select-policy candidates (weights path, completion_mean), drawn as stars at their env steps
+    (filled: the raw network, hollow: its averaged twin)."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
     for (label, evaluations), colour in zip(runs.items(), ["tab:blue", "tab:orange", "tab:green", "tab:red"],
@@ -23,6 +25,14 @@ def plot_learning_curve(runs: dict[str, list[dict]], path: str | Path) -> Path:
             if current["penalty"] != previous["penalty"]:
                 ax.axvline(previous["env_steps"] / 1000, color=colour, lw=0.8, alpha=0.5)
                 ax.text(previous["env_steps"] / 1000, 1.02, f"lambda {current['penalty']:g}", fontsize=7, color=colour)
+    for row in validation or []:
+        name = Path(row["weights"]).stem
+        if "steps_" in name:
+            steps = int(name.rsplit("_", 1)[1]) / 1000
+            averaged = name.startswith("ema_")
+            ax.plot(steps, row["completion_mean"], "*", ms=9, color="black", mfc="none" if averaged else "black")
+    if validation:
+        ax.plot([], [], "*", color="black", label="validation courses (hollow: averaged network)")
     ax.axhline(0.8, color="grey", lw=0.8, ls="--")
     ax.set(xlabel="env steps (thousands)", ylabel="greedy rate on held-out courses", ylim=(-0.02, 1.08),
            title="Rainbow learning curve (greedy evaluation, noise off)")

@@ -28,9 +28,9 @@ def plot_learning_curve(runs: dict[str, list[dict]], path: str | Path, validatio
     for row in validation or []:
         name = Path(row["weights"]).stem
         if "steps_" in name:
-            steps = int(name.rsplit("_", 1)[1]) / 1000
+            thousands = int(name.rsplit("_", 1)[1]) / 1000
             averaged = name.startswith("ema_")
-            ax.plot(steps, row["completion_mean"], "*", ms=9, color="black", mfc="none" if averaged else "black")
+            ax.plot(thousands, row["completion_mean"], "*", ms=9, color="black", mfc="none" if averaged else "black")
     if validation:
         ax.plot([], [], "*", color="black", label="validation courses (hollow: averaged network)")
     ax.axhline(0.8, color="grey", lw=0.8, ls="--")

@@ -95,6 +95,11 @@ def test_estimated_depth_track_inputs_train_resume_with_the_average_and_fly(tmp_
     assert ema and online["trunk.0.weight"].shape == (128, 162)
     assert not torch.equal(ema["trunk.0.weight"], online["trunk.0.weight"])  # averaged, not a copy
     assert (out / "snapshots" / "ema_steps_0000040.safetensors").exists()
+    train_policy(TrainPolicyConfig(**{**config.__dict__, "max_steps": 42}))  # one more step: one update
+    after, _ = load_tensors(out / "checkpoint.safetensors", "test")
+    # Restored, then averaged once (moves by 0.0005 of the gap); a fresh copy of the online net would sit there.
+    drift = (after["ema.trunk.0.weight"] - ema["trunk.0.weight"]).abs().max()
+    assert drift < 1e-3 < (ema["trunk.0.weight"] - online["trunk.0.weight"]).abs().max()
     rest = train_policy(TrainPolicyConfig(**{**config.__dict__, "max_steps": None}))
     assert rest["env_steps"] == 60
     pilot = RLPilot(out / "snapshots" / "steps_0000040.safetensors", depth_key="depth")

@@ -156,8 +156,12 @@ def _init_eval_worker(depth: str, depth_weights: str | None, penalty: float, ato
     from monoavoid.sim.env import StreetCourseEnv
 
     torch.set_num_threads(1)
-    _EVAL_WORKER.update(env=StreetCourseEnv(course=course, action_mode="discrete", collision_penalty=penalty),
-                        source=_DepthSource(depth, depth_weights, inputs),
+    env = StreetCourseEnv(course=course, action_mode="discrete", collision_penalty=penalty)
+    if depth == "estimated":  # the same estimate (and its guard against non-finite cells) as the training workers
+        from monoavoid.perception.estimator import with_estimated_depth
+
+        env = with_estimated_depth(env, depth_weights)
+    _EVAL_WORKER.update(env=env, source=_DepthSource(depth, depth_weights, inputs, in_env=True),
                         net=RainbowNet(check_policy_inputs(inputs), atoms=atoms))
 
 
@@ -243,11 +247,15 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         agent.target.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("target.")})
         if agent.ema is not None:
             ema = {k[4:]: v for k, v in tensors.items() if k.startswith("ema.")}
-            agent.ema.load_state_dict(ema) if ema else agent.reset_ema()  # checkpoints before the average
+            if ema:
+                agent.ema.load_state_dict(ema)
+            else:  # a checkpoint from before the averaged copy
+                agent.reset_ema()
         restore_optimizer(agent.optimizer, tensors, meta["optimizer"])
         for group in agent.optimizer.param_groups:  # the configured rate, not the saved one (train-policy --lr)
             group["lr"] = config.rainbow.learning_rate
         state = meta["state"]
+        agent.updates = state["updates"]  # the target syncs keep their phase across a resume
         # checkpoints before selection_score
         state.setdefault("best_score", [state.pop("best_completion", -1.0), NO_SCORE[1]])
         log.info("resumed at %d env steps (stage %d)", state["env_steps"], state["stage"])
@@ -442,7 +450,8 @@ def export_snapshot(snapshot: str | Path, dest: str | Path, selection: dict | No
         "config": config, "depth": config["depth"], "penalty": meta["penalty"],
         "averaged": snapshot.name.startswith("ema_"), "ema_decay": meta.get("ema_decay"),
         "selected_at_env_steps": int(snapshot.stem.rsplit("_", 1)[1]), "snapshot": str(snapshot),
-        "selection": selection, "training_evaluations": state["evaluations"],
+        "selection": selection, "snapshot_evaluation": meta.get("evaluation"),
+        "training_evaluations": state["evaluations"],
         "training_env_steps_run": state["env_steps"], "training_wall_clock_s": state["wall_s"],
         "first_80_steps": state.get("first_80_steps"),
         "machine": f"{os.cpu_count()} cores {platform.processor() or platform.machine()}, torch {torch.__version__}",

@@ -26,7 +26,8 @@ ATOL = 1e-4  # fp32 CPU kernels agree to ~1e-6 across runs; a feature-scaling ch
 
 def pin_observations(frames_in: int = 1) -> list[dict[str, np.ndarray]]:
     """PIN_STEPS seeded observations: image (144, 256, 3 * frames_in) uint8, depth and depth_estimate (9, 16)
-    metres in (0.3, 30), kinematics (16,) around flight magnitudes."""
+    metres in (0.3, 30), kinematics (16,) around flight magnitudes, and a fixed track half width of 4 m
+    (for policies with track-edge inputs; not drawn, so the other pins stay as recorded)."""
     rng = np.random.default_rng(PIN_SEED)
     observations: list[dict[str, np.ndarray]] = []
     for _ in range(PIN_STEPS):
@@ -35,6 +36,7 @@ def pin_observations(frames_in: int = 1) -> list[dict[str, np.ndarray]]:
             "image": rng.integers(0, 256, (144, 256, 3 * frames_in), dtype=np.uint8),
             "depth": depth, "depth_estimate": depth,
             "kinematics": (rng.normal(0.0, 1.0, 16) * 2).astype(np.float32),
+            "track_half_width": np.array([4.0], np.float32),
         })
     return observations
 

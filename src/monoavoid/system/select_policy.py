@@ -94,7 +94,9 @@ def select_policy(config: SelectPolicyConfig, progress=print) -> dict:
         depth_weights = config.depth_weights or sidecar.get("config", {}).get("depth_weights")
         per_course = {}
         for course in config.courses:
-            system = SystemConfig(system="rl", depth="estimated", policy_weights=str(path),
+            # the depth it was trained on (candidates of a --depth true run fly on true depth)
+            system = SystemConfig(system="rl", depth=sidecar.get("config", {}).get("depth", "estimated"),
+                                  policy_weights=str(path),
                                   depth_weights=depth_weights, course=course)
             name = _label(path).replace("/", "_")
             summary = evaluate(EvaluateConfig(system=system, episodes=config.episodes, seed=config.seed,
@@ -110,7 +112,8 @@ def select_policy(config: SelectPolicyConfig, progress=print) -> dict:
                      "courses": per_course,
                      "completion_mean": sum(c["completion_rate"] for c in per_course.values()) / len(per_course),
                      "collision_mean": sum(c["collision_rate"] for c in per_course.values()) / len(per_course),
-                     "length_mean": sum(lengths) / len(lengths) if lengths else None})
+                     # None unless every course has completions: short easy flights alone must not look short
+                     "length_mean": sum(lengths) / len(lengths) if len(lengths) == len(per_course) else None})
     rows.sort(key=rank_key, reverse=True)
     result = {"config": asdict(config), "rule": SELECTION_RULE,
               "chosen": rows[0]["weights"], "candidates": rows, "git_revision": git_revision()}

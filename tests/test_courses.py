@@ -170,3 +170,37 @@ def test_the_example_course_runs_through_evaluate_and_demo_unchanged(tmp_path):
                  "--out", str(tmp_path / "demo"), "--format", "gif"]) == 0
     demo = json.loads(next((tmp_path / "demo").glob("*.json")).read_text())
     assert demo["system_config"]["course"] == str(EXAMPLE)
+
+
+def test_suite_table_puts_systems_side_by_side_with_a_paired_comparison(tmp_path, capsys):
+    import csv
+
+    from monoavoid.system.suite import SuiteRun, compare_suites
+
+    def write(folder, system, course, outcomes):
+        path = tmp_path / folder / f"{system}_{course}.csv"
+        path.parent.mkdir(exist_ok=True)
+        with open(path, "w", newline="") as handle:
+            writer = csv.DictWriter(handle, ["seed", "outcome"])
+            writer.writeheader()
+            writer.writerows({"seed": i, "outcome": o} for i, o in enumerate(outcomes))
+
+    write("a", "hybrid-expert", "paper", ["completed"] * 4)
+    write("a", "hybrid-expert", "dense", ["completed", "collision", "completed", "out_of_bounds"])
+    write("b", "rl", "paper", ["completed", "completed", "collision", "completed"])
+    write("b", "rl", "dense", ["collision", "collision", "completed", "completed"])
+    runs = [SuiteRun.parse(f"{tmp_path / 'a'}:hybrid-expert"), SuiteRun.parse(f"RL={tmp_path / 'b'}:rl")]
+    table = compare_suites(runs, ("paper", "dense", "fog"), versus=("hybrid-expert", "RL"))
+    rows = {line.split(" | ")[0].strip("| "): line for line in table.splitlines()[2:]}
+    assert "100.0 / 0.0 / 0.0 % (4)" in rows["paper"] and "75.0 / 25.0 / 0.0 % (4)" in rows["paper"]
+    assert "50.0 / 25.0 / 25.0 % (4)" in rows["dense"]
+    # paired: seeds 0..3 hybrid [1,0,1,0] - rl [0,0,1,1] = [1,0,0,-1]: mean 0, se 0.408
+    assert rows["dense"].endswith("| +0.0 +- 40.8 |")
+    assert rows["fog"] == "| fog | - | - | - |"
+    with pytest.raises(ValueError, match="expected \\[LABEL=\\]DIR:SYSTEM"):
+        SuiteRun.parse("out/suite")
+    with pytest.raises(ValueError, match="both must be labels"):
+        compare_suites(runs, ("paper",), versus=("hybrid-expert", "rl"))
+    assert main(["suite-table", f"{tmp_path / 'a'}:hybrid-expert", "--courses", "paper",
+                 "--out", str(tmp_path / "t.md")]) == 0
+    assert (tmp_path / "t.md").read_text().startswith("| course | hybrid-expert")

@@ -126,6 +126,19 @@ def _evaluate_suite(args: argparse.Namespace) -> int:
     return 0
 
 
+def _suite_table(args: argparse.Namespace) -> int:
+    from monoavoid.system.suite import SuiteRun, compare_suites
+
+    table = compare_suites([SuiteRun.parse(text) for text in args.runs], tuple(args.courses),
+                           tuple(args.versus) if args.versus else None)
+    if args.out:
+        from monoavoid.weights_io import atomic_write_text
+
+        atomic_write_text(Path(args.out), table)
+    print(table)
+    return 0
+
+
 def _plot_episodes(args: argparse.Namespace) -> int:
     from monoavoid.sim.courses import load_course
     from monoavoid.system.evaluation import record_episodes
@@ -465,6 +478,15 @@ def _add_evaluate_suite(sub) -> None:
     suite.add_argument("--courses", nargs="+", default=list(SUITE),
                        help="course names or .toml files; the first is the reference (default: the shipped suite)")
     suite.set_defaults(func=_evaluate_suite)
+
+    table = sub.add_parser("suite-table", help="one table of several systems' evaluate-suite outputs, per course, "
+                                               "with a paired comparison of two of them")
+    table.add_argument("runs", nargs="+", help="[LABEL=]DIR:SYSTEM, e.g. out/suite:hybrid-expert")
+    table.add_argument("--courses", nargs="+", default=list(SUITE))
+    table.add_argument("--versus", nargs=2, metavar=("A", "B"),
+                       help="labels of two runs: the paired change A - B of completion on the same seeds")
+    table.add_argument("--out", help="write the Markdown table here too")
+    table.set_defaults(func=_suite_table)
 
 
 def _add_plot_episodes(sub) -> None:

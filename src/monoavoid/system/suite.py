@@ -134,3 +134,60 @@ def evaluate_suite(config: SuiteConfig, progress: Callable[[str], None] | None =
                   for name in summaries}}
     atomic_write_text(out / f"{system}_suite.json", json_text(result))
     return result
+
+
+@dataclass(frozen=True)
+class SuiteRun:
+    """One system's finished (or partial) `evaluate-suite` output: `label` in the table, `out_dir` and `system`
+    name its files (OUT/SYSTEM_COURSE.csv)."""
+
+    label: str
+    out_dir: str
+    system: str
+
+    @classmethod
+    def parse(cls, text: str) -> SuiteRun:
+        """"LABEL=DIR:SYSTEM" or "DIR:SYSTEM" (label: the system)."""
+        label, _, rest = text.rpartition("=")
+        folder, sep, system = rest.rpartition(":")
+        if not sep or not folder or not system:
+            raise ValueError(f"suite run {text!r}: expected [LABEL=]DIR:SYSTEM, e.g. out/suite:hybrid-expert")
+        return cls(label or system, folder, system)
+
+    def outcomes(self, course: str) -> dict[int, str] | None:
+        path = Path(self.out_dir) / f"{self.system}_{_stem(course)}.csv"
+        return _outcomes(path) if path.exists() else None
+
+
+def compare_suites(runs: list[SuiteRun], courses: tuple[str, ...] = SUITE,
+                   versus: tuple[str, str] | None = None) -> str:
+    """A Markdown table, a row per course and a column per run (completion / collision / out of bounds over the
+    seeds it flew, and how many), and with `versus` = (A, B) the paired change A - B of the completion rate over
+    the seeds both flew, with its standard error. Courses a run has not flown show "-"."""
+    by_label = {run.label: run for run in runs}
+    if versus is not None and not set(versus) <= set(by_label):
+        raise ValueError(f"--versus {versus[0]} {versus[1]}: both must be labels of the runs ({sorted(by_label)})")
+    head = "| course | " + " | ".join(f"{run.label}: completion / collision / OOB (n)" for run in runs)
+    head += f" | {versus[0]} - {versus[1]}, completion (paired) |" if versus else " |"
+    lines = [head, "|---|" + "---|" * (len(runs) + (1 if versus else 0))]
+    for course in courses:
+        cells = []
+        table: dict[str, dict[int, str]] = {}
+        for run in runs:
+            outcomes = run.outcomes(course)
+            if not outcomes:
+                cells.append("-")
+                continue
+            table[run.label] = outcomes
+            values = list(outcomes.values())
+            n = len(values)
+            cells.append(f"{100 * values.count('completed') / n:.1f} / {100 * values.count('collision') / n:.1f} / "
+                         f"{100 * values.count('out_of_bounds') / n:.1f} % ({n})")
+        if versus:
+            if versus[0] in table and versus[1] in table:
+                change, se = paired_change(table[versus[1]], table[versus[0]])
+                cells.append(f"{100 * change:+.1f} +- {100 * se:.1f}")
+            else:
+                cells.append("-")
+        lines.append(f"| {_stem(course)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

@@ -43,37 +43,59 @@ def test_the_pin_catches_a_change_of_feature_scaling(monkeypatch):
 
 
 def _fly(system: str, seed: int) -> dict:
+    import torch
+
     import monoavoid as m
 
+    threads = torch.get_num_threads()
+    if _precision() != "bf16":
+        torch.set_num_threads(1)  # as the fp32 pins were recorded
     env, pilot = m.make_system(system, depth="estimated")
     try:
         row = m.rollout(env, pilot, seed=seed)
     finally:
         env.close()
+        torch.set_num_threads(threads)
     return {k: row[k] for k in ("outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m")}
 
 
 def _precision() -> str:
+    """"bf16" where the CPU has it (pins recorded with torch's default threads), else "fp32-" + the CPU
+    capability torch dispatches to (e.g. "fp32-AVX2"; pins recorded and flown with one thread): fp32 kernels of
+    another instruction set may round differently, and an episode can turn on one rounding."""
+    import torch
+
     from monoavoid.perception.estimator import bf16_supported
 
-    return "bf16" if bf16_supported() else "fp32"
+    return "bf16" if bf16_supported() else f"fp32-{torch.backends.cpu.get_cpu_capability()}"
+
+
+def _pins() -> dict:
+    """{"seed", "what", "by_precision": {"bf16"|"fp32-AVX2"|...: {system: episode}}}; files from before the fp32 pins held
+    one precision's episodes at the top level."""
+    pins = json.loads(EPISODES.read_text())
+    if "episodes" in pins:
+        pins["by_precision"] = {pins.pop("depth_precision"): pins.pop("episodes")}
+    return pins
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("system", sorted(json.loads(EPISODES.read_text())["episodes"]))
+@pytest.mark.parametrize("system", sorted(next(iter(_pins()["by_precision"].values()))))
 def test_fixed_seed_episode_of_each_system_is_unchanged(system):
-    """Re-record: `python tests/test_regression.py`."""
-    pins = json.loads(EPISODES.read_text())
-    if pins["depth_precision"] != _precision():
-        pytest.skip(f"pinned with {pins['depth_precision']} depth inference; this CPU runs {_precision()}")
-    assert _fly(system, pins["seed"]) == pins["episodes"][system]
+    """Pinned for each depth-CNN precision (`_precision`: bf16 and fp32 differ by ~1e-2 of a normalised unit,
+    enough to change an episode's step count). Re-record on a CPU of each kind: `python tests/test_regression.py`."""
+    pins = _pins()
+    recorded = pins["by_precision"].get(_precision())
+    if recorded is None:
+        pytest.skip(f"no pins recorded with {_precision()} depth inference (have {sorted(pins['by_precision'])})")
+    assert _fly(system, pins["seed"]) == recorded[system]
 
 
 if __name__ == "__main__":
     import monoavoid as m
 
-    seed = 3
-    episodes = {system: _fly(system, seed) for system in m.SYSTEMS}
-    EPISODES.write_text(json.dumps({"what": json.loads(EPISODES.read_text())["what"], "seed": seed,
-                                    "depth_precision": _precision(), "episodes": episodes}, indent=2) + "\n")
-    print(json.dumps(episodes, indent=2), file=sys.stderr)
+    pins = _pins()
+    seed = pins["seed"]
+    pins["by_precision"][_precision()] = {system: _fly(system, seed) for system in m.SYSTEMS}
+    EPISODES.write_text(json.dumps(pins, indent=2) + "\n")
+    print(json.dumps(pins["by_precision"][_precision()], indent=2), file=sys.stderr)

@@ -20,8 +20,8 @@ SELECTION_SEED = 5_500_000
 SELECTION_RULE = """Written before any test course is flown (docs/policy.md, "Selection"):
 1. Candidates: per run, the `top` snapshots of highest in-training greedy completion (then shortest completed
    length), each with its averaged (EMA) twin where the run kept one.
-2. Every candidate flies the same `episodes` validation courses of each course in `courses` (course seeds
-   5,500,000+ by default, used for nothing else: training evaluates on 5,000,000+, Table 3 tests on 10,000+).
+2. Every candidate flies the same `episodes` validation courses of each course in `courses` (by default 50 of
+   the paper's course and 50 of `mix`: 100 courses; course seeds 5,500,000+, used for nothing else: training evaluates on 5,000,000+, Table 3 tests on 10,000+).
 3. The chosen one has the highest mean completion over those courses; ties go to the lower mean collision
    rate, then the shorter mean completed length."""
 
@@ -31,9 +31,10 @@ class SelectPolicyConfig:
     runs: tuple[str, ...]
     """train-policy output folders (each with snapshots/)."""
     courses: tuple[str, ...] = ("paper", "mix")
-    episodes: int = 100
+    episodes: int = 50
+    """Per course: with the two default courses, 100 validation courses per candidate."""
     seed: int = SELECTION_SEED
-    top: int = 3
+    top: int = 2
     depth_weights: str | None = None
     """Depth CNN the candidates fly on (default: the one their training config names)."""
     out_dir: str = "out/select_policy"

@@ -21,7 +21,8 @@ SELECTION_RULE = """Written before any test course is flown (docs/policy.md, "Se
 1. Candidates: per run, the `top` snapshots of highest in-training greedy completion (then shortest completed
    length), each with its averaged (EMA) twin where the run kept one.
 2. Every candidate flies the same `episodes` validation courses of each course in `courses` (by default 50 of
-   the paper's course and 50 of `mix`: 100 courses; course seeds 5,500,000+, used for nothing else: training evaluates on 5,000,000+, Table 3 tests on 10,000+).
+   the paper's course and 50 of `mix`: 100 courses; course seeds 5,500,000+, used for nothing else: training
+   evaluates on 5,000,000+, Table 3 tests on 10,000+).
 3. The chosen one has the highest mean completion over those courses; ties go to the lower mean collision
    rate, then the shorter mean completed length."""
 

@@ -52,3 +52,14 @@ def test_a_sweep_trains_every_trial_and_a_rerun_resumes_them(tmp_path, backend):
     resumed = json.loads((tmp_path / "s" / "sweep.json").read_text())["trials"]
     for name, trial in resumed.items():
         assert trial["summary"]["batches"] == 90 and trial["summary"]["history"][:2] == first[name]
+        log = (tmp_path / "s" / name / "trial.log").read_text()
+        assert log.count("--- ") == 2 and "--batches 90" in log  # both runs, each headed by its command
+
+
+def test_a_failing_trial_keeps_its_output_in_its_log(tmp_path):
+    argv = ["sweep", "train-collision", "--seeds", "0", "--out", str(tmp_path / "s"), "--workers", "1", "--",
+            "--data", str(tmp_path / "nothing"), "--batches", "5"]
+    main(argv)
+    trial = json.loads((tmp_path / "s" / "sweep.json").read_text())["trials"]["seed0"]
+    assert trial["returncode"] != 0
+    assert "nothing" in trial["output_tail"] and trial["output_tail"] in (tmp_path / "s" / "seed0" / "trial.log").read_text()

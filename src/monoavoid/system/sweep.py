@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import subprocess
 import sys
 import time
@@ -83,13 +84,21 @@ def _run_trial(_state: None, trial: tuple[str, tuple[str, ...]]) -> dict[str, An
     """A worker's task: the training command as a child process (it resumes from its --out)."""
     name, args = trial
     start = time.perf_counter()
-    result = subprocess.run([sys.executable, "-m", "monoavoid.cli", *args], capture_output=True, text=True)
     out_dir = Path(args[args.index("--out") + 1])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    # The trial's own output goes to OUT/TRIAL/trial.log as it runs (a training prints at every evaluation), and
+    # a resumed trial appends: hours-long trials can be followed, and a failed one read, from the file.
+    log_path = out_dir / "trial.log"
+    with open(log_path, "a") as log:
+        log.write(f"--- {time.strftime('%Y-%m-%d %H:%M:%S')}: monoavoid {' '.join(args)}\n")
+        log.flush()
+        result = subprocess.run([sys.executable, "-m", "monoavoid.cli", *args], stdout=log,
+                                stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     summary_path = out_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if result.returncode == 0 and summary_path.exists() else None
     return {"trial": name, "args": list(args), "returncode": result.returncode,
-            "wall_s": round(time.perf_counter() - start, 1), "summary": summary,
-            "stderr_tail": result.stderr[-1500:] if result.returncode else ""}
+            "wall_s": round(time.perf_counter() - start, 1), "summary": summary, "log": str(log_path),
+            "output_tail": log_path.read_text()[-1500:] if result.returncode else ""}
 
 
 def run_sweep(config: SweepConfig, progress: Callable[[str], None] | None = None) -> dict:

@@ -268,3 +268,45 @@ def test_the_improved_astar_keeps_a_car_that_left_the_view_beside_the_drone():
     assert remembering.path is not None and np.all(remembering.path[:, 1] <= 0.5)  # so the plan keeps right of it
     planners[True].reset()
     assert not planners[True].remembered  # a new episode starts with an empty map
+
+
+def _decided_side(expert, obs):
+    expert.start(obs)
+    expert._decide(obs)
+    return expert.side, expert.phase
+
+
+def test_the_remembering_expert_never_sidesteps_into_an_obstacle_it_saw_beside_it():
+    """A car ahead, mostly right of the drone: the shorter sidestep is to the left. With a car remembered beside
+    the drone on the left (out of the camera's view now), the remembering expert goes right instead; with cars
+    remembered on both sides it sidesteps neither way and passes forward on its line."""
+    from monoavoid.contingency.expert import Phase
+
+    obs = obs_for(depth_map(columns=range(7, 13), distance=5.0))
+    assert _decided_side(ImprovedExpert(), obs) == (1, Phase.SIDESTEP)
+    remembering = ImprovedExpert(memory=True)
+    left_car = Square(np.array([[-1.5, 1.2], [1.5, 1.2], [1.5, 3.0], [-1.5, 3.0]]))
+    remembering.square_memory.remembered = [(0.0, left_car)]
+    assert remembering.sides_beside(0.0) == {1}
+    assert _decided_side(remembering, obs) == (-1, Phase.SIDESTEP)
+    right_car = Square(np.array([[-1.5, -3.0], [1.5, -3.0], [1.5, -1.2], [-1.5, -1.2]]))
+    remembering.square_memory.remembered = [(0.0, left_car), (0.0, right_car)]
+    assert _decided_side(remembering, obs) == (0, Phase.PASSING)
+    far_ahead = Square(np.array([[6.0, 1.2], [8.0, 1.2], [8.0, 3.0], [6.0, 3.0]]))  # still in view: not beside
+    remembering.square_memory.remembered = [(0.0, far_ahead)]
+    assert remembering.sides_beside(0.0) == set()
+    remembering.reset()
+    assert remembering.square_memory.remembered == [] and ImprovedExpert().sides_beside(0.0) == set()
+
+
+def test_the_remembering_expert_dead_reckons_what_it_saw():
+    """Frames that show a car ahead are remembered (every 3rd step) and slide back as the drone flies on."""
+    expert = ImprovedExpert(memory=True)
+    car_ahead = obs_for(depth_map(columns=range(2, 6), distance=4.0), vx=3.0)  # left of the nose, 4 m ahead
+    for _ in range(3):
+        expert.observe(car_ahead)
+    assert expert.square_memory.remembered
+    clear = obs_for(depth_map(), vx=3.0)
+    for _ in range(12):  # 12 steps at 3 m/s: 3.6 m on, so the car's face (4 m ahead) is now beside the drone
+        expert.observe(clear)
+    assert expert.sides_beside(0.0) == {1}

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import monoavoid  # sets MUJOCO_GL before anything imports mujoco
-from monoavoid.system.systems import DEPTHS, EXPERTS, SYSTEMS, TRIGGERS
+from monoavoid.system.systems import ASTARS, DEPTHS, EXPERTS, SYSTEMS, TRIGGERS
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -349,8 +349,9 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
     _add_course_flag(parser)
     _add_depth_flags(parser)
     parser.add_argument("--expert", choices=list(EXPERTS), default="improved",
-                        help="contingency expert: Algorithm 1 as written (paper) or corridor-clearing (improved)")
-    parser.add_argument("--astar", choices=list(EXPERTS), default="paper",
+                        help="contingency expert: Algorithm 1 as written (paper), corridor-clearing (improved), or "
+                             "that and never sidestepping into an obstacle it saw earlier beside it (remembering)")
+    parser.add_argument("--astar", choices=list(ASTARS), default="paper",
                         help="A* contingency: Procedures A-D on the current frame (paper) or with the squares of "
                              "earlier frames kept by dead reckoning (improved)")
     parser.add_argument("--trigger", choices=list(TRIGGERS), default="learned",

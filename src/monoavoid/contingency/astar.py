@@ -215,6 +215,42 @@ MEMORY_EVERY_STEPS = 3
 """A frame's squares are remembered every this many steps (consecutive frames see the same cars)."""
 
 
+class SquareMemory:
+    """Procedure C's squares of earlier frames (every MEMORY_EVERY_STEPS-th), placed by dead reckoning along the
+    street (v_x at the control rate) in the world y they already carry, and forgotten MEMORY_BEHIND_M behind the
+    drone: a car that has left the camera's view beside the drone stays known. Used by the improved A* and by
+    the improved expert with memory."""
+
+    def __init__(self, config: EnvConfig, depth_key: str, geometry: CameraGeometry) -> None:
+        self.config, self.depth_key, self.geometry = config, depth_key, geometry
+        self.reset()
+
+    def reset(self) -> None:
+        self.odometry_m = 0.0  # dead-reckoned along the street since the episode began
+        self.remembered: list[tuple[float, Square]] = []  # (odometry when seen, square in that frame's plan frame)
+        self._frames = 0
+
+    def update(self, obs: dict[str, np.ndarray]) -> None:
+        """One control step: dead-reckon and remember what the frame shows."""
+        kin = obs["kinematics"]
+        if not (math.isfinite(float(kin[1])) and math.isfinite(float(kin[0])) and math.isfinite(float(kin[9]))):
+            return
+        self.odometry_m += float(kin[1]) * self.config.control_dt_s
+        self._frames += 1
+        if self._frames % MEMORY_EVERY_STEPS == 0:
+            depth = obs[self.depth_key]
+            if occupancy(depth).any():
+                squares = obstacle_squares(depth, self.geometry, float(kin[9]), float(kin[0]))
+                self.remembered += [(self.odometry_m, sq) for sq in squares]
+        # Forget what lies far behind: a square's far corner more than MEMORY_BEHIND_M behind the drone.
+        self.remembered = [(at, sq) for at, sq in self.remembered
+                           if at + float(sq.corners[:, 0].max()) > self.odometry_m - MEMORY_BEHIND_M]
+
+    def squares(self) -> list[Square]:
+        """The remembered squares in the current planning frame (x from the drone now, world y)."""
+        return [Square(sq.corners - np.array([self.odometry_m - at, 0.0])) for at, sq in self.remembered]
+
+
 class AStarPlanner:
     """The appendix's A* option. `plans` keeps every Procedure A result of the current activation.
 
@@ -237,39 +273,24 @@ class AStarPlanner:
         self.all_plans: list[Plan] = []  # every plan since construction, for plots
         self.activations = 0
         self.memory = memory
-        self.odometry_m = 0.0  # dead-reckoned along the street since the episode began (memory only)
-        self.remembered: list[tuple[float, Square]] = []  # (odometry when seen, square in that frame's plan frame)
-        self._frames = 0
+        self.square_memory = SquareMemory(self.config, depth_key, self.geometry)  # read only with memory
+
+    @property
+    def remembered(self) -> list[tuple[float, Square]]:
+        return self.square_memory.remembered
 
     def reset(self) -> None:
         """A new episode: forget the remembered squares."""
-        self.odometry_m = 0.0
-        self.remembered = []
-        self._frames = 0
+        self.square_memory.reset()
 
     def observe(self, obs: dict[str, np.ndarray]) -> None:
         """A frame the option does not fly (the nominal pilot's): dead-reckon and remember what it shows."""
         if self.memory:
-            self._remember(obs)
-
-    def _remember(self, obs: dict[str, np.ndarray]) -> None:
-        kin = obs["kinematics"]
-        if not (math.isfinite(float(kin[1])) and math.isfinite(float(kin[0])) and math.isfinite(float(kin[9]))):
-            return
-        self.odometry_m += float(kin[1]) * self.config.control_dt_s
-        self._frames += 1
-        if self._frames % MEMORY_EVERY_STEPS == 0:
-            depth = obs[self.depth_key]
-            if occupancy(depth).any():
-                squares = obstacle_squares(depth, self.geometry, float(kin[9]), float(kin[0]))
-                self.remembered += [(self.odometry_m, sq) for sq in squares]
-        # Forget what lies far behind: a square's far corner more than MEMORY_BEHIND_M behind the drone.
-        self.remembered = [(at, sq) for at, sq in self.remembered
-                           if at + float(sq.corners[:, 0].max()) > self.odometry_m - MEMORY_BEHIND_M]
+            self.square_memory.update(obs)
 
     def remembered_squares(self) -> list[Square]:
         """The remembered squares in the current planning frame (x from the drone now, world y)."""
-        return [Square(sq.corners - np.array([self.odometry_m - at, 0.0])) for at, sq in self.remembered]
+        return self.square_memory.squares()
 
     @property
     def finished(self) -> bool:
@@ -293,7 +314,7 @@ class AStarPlanner:
     def _advance(self, obs: dict[str, np.ndarray]) -> None:
         self.x_m += float(obs["kinematics"][1]) * self.config.control_dt_s
         if self.memory:
-            self._remember(obs)
+            self.square_memory.update(obs)
 
     def procedure_a(self, obs: dict[str, np.ndarray]) -> Plan:
         y = float(obs["kinematics"][0])

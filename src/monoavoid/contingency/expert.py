@@ -18,6 +18,7 @@ import enum
 
 import numpy as np
 
+from monoavoid.contingency.astar import SquareMemory
 from monoavoid.contingency.base import (
     MAX_STOP_STEPS,
     STOPPED_MPS,
@@ -170,6 +171,8 @@ def _obstacle_beside(depth: np.ndarray, y_m: float, geometry: CameraGeometry, ha
     return False
 
 
+BESIDE_BEHIND_M = 2.5  # a remembered square this far behind the drone's nose may still be beside it (a car ~4.5 m)
+BESIDE_AHEAD_M = 2.0  # ... or this far ahead: at 45 deg half FOV, a car 2 m to the side is out of view this close
 SHORT_ACTIVATION_STEPS = 3
 DEADLOCK_ACTIVATIONS = 3
 
@@ -185,8 +188,12 @@ class ImprovedExpert(PaperExpert):
 
     def __init__(self, config: EnvConfig | None = None, depth_key: str = "depth", corridor_half_width_m: float = 0.65,
                  clear_margin_m: float = 0.35, pass_distance_m: float = 6.0, pass_on_false_alarm: bool = True,
-                 **kwargs) -> None:
+                 memory: bool = False, **kwargs) -> None:
         super().__init__(config, depth_key, **kwargs)
+        self.memory = memory
+        """Remember what earlier frames showed (`SquareMemory`, as the improved A*), and never sidestep towards
+        a remembered obstacle beside the drone: on a street of cars on both sides, the car being passed has left
+        the camera's 90 deg view when the alarm comes (measured on `clutter`: docs/courses.md)."""
         self.pass_on_false_alarm = pass_on_false_alarm
         self.short_activations = 0
         self.geometry = CameraGeometry.from_config(self.config)
@@ -194,10 +201,38 @@ class ImprovedExpert(PaperExpert):
         self.clear_margin_m = clear_margin_m
         self.pass_distance_m = pass_distance_m
         self.turned = False
+        self.square_memory = SquareMemory(self.config, depth_key, self.geometry)
 
     def reset(self) -> None:
-        """A new episode: forget the deadlock count."""
+        """A new episode: forget the deadlock count (and the remembered obstacles)."""
         self.short_activations = 0
+        self.square_memory.reset()
+
+    def observe(self, obs: dict[str, np.ndarray]) -> None:
+        """A frame the nominal pilot flies: with memory, dead-reckon and remember what it shows."""
+        if self.memory:
+            self.square_memory.update(obs)
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        self.observe(obs)
+        return super().act(obs)
+
+    def sides_beside(self, y_m: float) -> set[int]:
+        """With memory: the sides (+1 left, -1 right) on which a remembered obstacle lies beside the drone (its
+        x span meets [-BESIDE_BEHIND_M, BESIDE_AHEAD_M], where a 90 deg camera no longer sees it) anywhere
+        between the drone and that track edge."""
+        if not self.memory:
+            return set()
+        sides = set()
+        for square in self.square_memory.squares():
+            x, y = square.corners[:, 0], square.corners[:, 1]
+            if x.max() < -BESIDE_BEHIND_M or x.min() > BESIDE_AHEAD_M:
+                continue
+            if y.min() > y_m:
+                sides.add(1)
+            elif y.max() < y_m:
+                sides.add(-1)
+        return sides
 
     def start(self, obs: dict[str, np.ndarray]) -> None:
         # Count activations in a row that ended within a few steps: the nominal pilot and this option taking
@@ -239,6 +274,17 @@ class ImprovedExpert(PaperExpert):
             self.phase = Phase.PASSING
             return
         self.side = side if side != 0 else choose_side(depth, y)
+        blocked = self.sides_beside(y)
+        if self.side in blocked:
+            if -self.side not in blocked:
+                self.side = -self.side  # not into what the camera no longer shows
+            else:  # obstacles beside on both sides: neither sidestep is safe; pass forward on this line
+                self.side = 0
+                self.clear_at_y = y
+                d = middle_row_depth(depth)
+                self.obstacle_ahead_m = float(d.min()) if d.min() < OBSTACLE_RANGE_M else 0.0
+                self.phase = Phase.PASSING
+                return
         self.phase = Phase.SIDESTEP
 
     def _sidestep_done(self, obs: dict[str, np.ndarray]) -> bool:
@@ -291,4 +337,6 @@ def make_expert(variant: str, config: EnvConfig | None = None, depth_key: str = 
         return PaperExpert(config, depth_key)
     if variant == "improved":
         return ImprovedExpert(config, depth_key)
-    raise ValueError(f"unknown expert {variant!r}; choose 'paper' or 'improved'")
+    if variant == "remembering":
+        return ImprovedExpert(config, depth_key, memory=True)
+    raise ValueError(f"unknown expert {variant!r}; choose 'paper', 'improved' or 'remembering'")

@@ -28,7 +28,8 @@ guarded by the predictor, with the expert or A* as contingency; rl: the Rainbow 
 hybrid-astar: the Rainbow policy guarded by the predictor (the paper's systems)."""
 TRIGGERS = ("learned", "corridor")
 DEPTHS = ("estimated", "true")
-EXPERTS = ("paper", "improved")
+EXPERTS = ("paper", "improved", "remembering")
+ASTARS = ("paper", "improved")
 
 
 @dataclass(frozen=True)
@@ -63,8 +64,8 @@ class SystemConfig:
         if self.depth not in DEPTHS:
             raise ValueError(f"depth must be 'estimated' or 'true', got {self.depth!r}")
         if self.expert not in EXPERTS:
-            raise ValueError(f"expert must be 'paper' or 'improved', got {self.expert!r}")
-        if self.astar not in EXPERTS:
+            raise ValueError(f"expert must be one of {', '.join(EXPERTS)}, got {self.expert!r}")
+        if self.astar not in ASTARS:
             raise ValueError(f"astar must be 'paper' or 'improved', got {self.astar!r}")
         if self.trigger not in TRIGGERS:
             raise ValueError(f"trigger must be one of {', '.join(TRIGGERS)}, got {self.trigger!r}")

@@ -267,11 +267,7 @@ class ImprovedExpert(PaperExpert):
             # is near. Handing straight back to the nominal pilot, whose intended action the predictor judged
             # dangerous, made the two take turns (stop, one step, alarm, stop: measured, 1000+ activations and
             # a timeout). PASSING stops at once if anything comes within 2 m ahead.
-            self.side = 0
-            self.clear_at_y = y
-            d = middle_row_depth(depth)
-            self.obstacle_ahead_m = float(d.min()) if d.min() < OBSTACLE_RANGE_M else 0.0
-            self.phase = Phase.PASSING
+            self._pass_forward(depth, y)
             return
         self.side = side if side != 0 else choose_side(depth, y)
         blocked = self.sides_beside(y)
@@ -279,13 +275,17 @@ class ImprovedExpert(PaperExpert):
             if -self.side not in blocked:
                 self.side = -self.side  # not into what the camera no longer shows
             else:  # obstacles beside on both sides: neither sidestep is safe; pass forward on this line
-                self.side = 0
-                self.clear_at_y = y
-                d = middle_row_depth(depth)
-                self.obstacle_ahead_m = float(d.min()) if d.min() < OBSTACLE_RANGE_M else 0.0
-                self.phase = Phase.PASSING
+                self._pass_forward(depth, y)
                 return
         self.phase = Phase.SIDESTEP
+
+    def _pass_forward(self, depth: np.ndarray, y: float) -> None:
+        """No sidestep: fly forward on the current line past the nearest obstacle ahead."""
+        self.side = 0
+        self.clear_at_y = y
+        d = middle_row_depth(depth)
+        self.obstacle_ahead_m = float(d.min()) if d.min() < OBSTACLE_RANGE_M else 0.0
+        self.phase = Phase.PASSING
 
     def _sidestep_done(self, obs: dict[str, np.ndarray]) -> bool:
         depth = obs[self.depth_key]

@@ -405,12 +405,22 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
     return summary
 
 
+def _training_record(state: dict) -> dict:
+    """What every exported policy's sidecar says of the run it came from: its evaluations (the learning curve),
+    steps, wall-clock, machine and revision."""
+    import platform
+
+    return {"training_evaluations": state["evaluations"], "training_env_steps_run": state["env_steps"],
+            "training_wall_clock_s": state["wall_s"], "first_80_steps": state.get("first_80_steps"),
+            "machine": f"{os.cpu_count()} cores {platform.processor() or platform.machine()}, "
+                       f"torch {torch.__version__}",
+            "git_revision": git_revision()}
+
+
 def export_policy(run_dir: str | Path, stage: int, dest: str | Path, evaluation: dict | None = None) -> Path:
     """Copy the best greedy policy of curriculum `stage` of a run to `dest` with a sidecar: training config,
     the stage's penalty, the env steps it was selected at, every training evaluation (the learning curve),
     wall-clock, machine and git revision; `evaluation` (an `evaluate` summary) is recorded when given."""
-    import platform
-
     run_dir = Path(run_dir)
     how = f"monoavoid train-policy --out {run_dir}"
     tensors, best = load_tensors(run_dir / f"best_stage{stage}.safetensors", how)
@@ -422,11 +432,7 @@ def export_policy(run_dir: str | Path, stage: int, dest: str | Path, evaluation:
         "selected_at_env_steps": best["evaluation"]["env_steps"],
         "selection": f"greedy evaluation with the highest completion (then the shortest mean completed length) on "
                      f"{config['eval_episodes']} held-out seeds ({EVAL_SEED:,}+) within stage {stage}",
-        "selection_evaluation": best["evaluation"], "training_evaluations": state["evaluations"],
-        "training_env_steps_run": state["env_steps"], "training_wall_clock_s": state["wall_s"],
-        "first_80_steps": state.get("first_80_steps"),
-        "machine": f"{os.cpu_count()} cores {platform.processor() or platform.machine()}, torch {torch.__version__}",
-        "git_revision": git_revision(),
+        "selection_evaluation": best["evaluation"], **_training_record(state),
     }
     if evaluation is not None:
         sidecar["evaluation"] = evaluation
@@ -437,8 +443,6 @@ def export_snapshot(snapshot: str | Path, dest: str | Path, selection: dict | No
                     evaluation: dict | None = None) -> Path:
     """Copy a kept snapshot (`snapshots/steps_*` or its averaged twin `ema_steps_*`, e.g. the one
     `monoavoid select-policy` chose) to `dest`, with a sidecar like `export_policy`'s plus the selection record."""
-    import platform
-
     snapshot = Path(snapshot)
     run_dir = snapshot.parent.parent
     how = f"monoavoid train-policy --out {run_dir}"
@@ -450,12 +454,7 @@ def export_snapshot(snapshot: str | Path, dest: str | Path, selection: dict | No
         "config": config, "depth": config["depth"], "penalty": meta["penalty"],
         "averaged": snapshot.name.startswith("ema_"), "ema_decay": meta.get("ema_decay"),
         "selected_at_env_steps": int(snapshot.stem.rsplit("_", 1)[1]), "snapshot": str(snapshot),
-        "selection": selection, "snapshot_evaluation": meta.get("evaluation"),
-        "training_evaluations": state["evaluations"],
-        "training_env_steps_run": state["env_steps"], "training_wall_clock_s": state["wall_s"],
-        "first_80_steps": state.get("first_80_steps"),
-        "machine": f"{os.cpu_count()} cores {platform.processor() or platform.machine()}, torch {torch.__version__}",
-        "git_revision": git_revision(),
+        "selection": selection, "snapshot_evaluation": meta.get("evaluation"), **_training_record(state),
     }
     if evaluation is not None:
         sidecar["evaluation"] = evaluation

@@ -11,6 +11,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from monoavoid.policy.training import selection_score
 from monoavoid.system.evaluation import EvaluateConfig, evaluate
 from monoavoid.system.systems import SystemConfig
 from monoavoid.system.workers import check_backend
@@ -53,19 +54,13 @@ class SelectPolicyConfig:
             raise ValueError(f"--episodes and --top must be >= 1, got {self.episodes} and {self.top}")
 
 
-def _in_training_score(sidecar: dict) -> tuple[float, float]:
-    evaluation = sidecar.get("evaluation", {})
-    length = evaluation.get("episode_length_mean")
-    return float(evaluation.get("completion_rate", -1.0)), -float(length) if length is not None else -1e9
-
-
 def candidates(run_dir: str | Path, top: int) -> list[Path]:
     """The `top` raw snapshots of a run by in-training evaluation, each followed by its EMA twin if kept."""
     snapshots = Path(run_dir) / "snapshots"
     raw = sorted(snapshots.glob("steps_*.safetensors"))
     if not raw:
         raise FileNotFoundError(f"no snapshots in {snapshots}: is {run_dir} a train-policy --out folder?")
-    scored = sorted(raw, key=lambda p: (_in_training_score(load_tensors(p, "train-policy")[1]), p.name),
+    scored = sorted(raw, key=lambda p: (selection_score(load_tensors(p, "train-policy")[1]["evaluation"]), p.name),
                     reverse=True)
     chosen: list[Path] = []
     for path in scored[:top]:

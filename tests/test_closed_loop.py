@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from monoavoid.safety.data import load_collision_data
+from monoavoid.safety.data import CF_SKIPPED, load_collision_data
 from monoavoid.sim.env import StreetCourseEnv
 from monoavoid.sim.pilots import StraightPilot
-from monoavoid.system.closed_loop import NOT_LABELLED, counterfactual_failure
+from monoavoid.system.closed_loop import NOT_LABELLED, SKIPPED, counterfactual_failure
 from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
 
 AHEAD = [0.0, 3.5, -3.5, 3.5, -3.5, 3.5]  # the first car (x = 20 m) straight ahead, the others aside
@@ -68,3 +68,79 @@ def test_the_hybrids_own_flights_label_the_censored_steps(tmp_path):
     assert observed.labels.shape == counterfactual.labels.shape
     with pytest.raises(ValueError, match="need a hybrid"):
         CollectCollisionConfig(counterfactual=True)
+
+
+def _censored_steps(controller: np.ndarray) -> np.ndarray:
+    """The steps whose real outcome a hand-over hides: contingency-flown, or within 9 steps before a hand-over."""
+    censored = controller.astype(bool).copy()
+    for start in np.flatnonzero(np.diff(np.r_[0, controller]) == 1):
+        censored[max(start - 9, 0):start] = True
+    return censored
+
+
+@pytest.mark.slow
+def test_labelling_every_third_censored_step_flies_a_third_and_agrees_with_the_full_labels(tmp_path):
+    def collect(folder: str, label_every: int) -> list[dict]:
+        collect_collision(CollectCollisionConfig(
+            hybrid="expert-only", depth="true", episodes=2, seed=20, workers=1, out_dir=str(tmp_path / folder),
+            counterfactual=True, episodes_per_shard=1, label_every=label_every))
+        shards = []
+        for path in sorted((tmp_path / folder).glob("shard_*.npz")):
+            with np.load(path) as shard:
+                shards.append({k: shard[k] for k in shard})
+        return shards
+
+    full, third = collect("full", 1), collect("third", 3)
+    for a, b in zip(full, third, strict=True):
+        assert np.array_equal(a["features"], b["features"])  # the counterfactuals leave the real flight alone
+        censored = _censored_steps(a["controller"])
+        chosen = np.flatnonzero(censored)[::3]  # the 1st, 4th, 7th ... censored step of the episode
+        assert np.array_equal(np.flatnonzero(b["cf"] >= 0), chosen)
+        assert np.array_equal(b["cf"][chosen], a["cf"][chosen])  # the same flights, the same verdicts
+        assert np.array_equal(b["cf"] == SKIPPED, censored & (b["cf"] < 0))
+        assert 0 < b["cf_env_steps"].sum() < 0.6 * a["cf_env_steps"].sum()
+    data = load_collision_data(tmp_path / "third", labels="failure", counterfactual=True)
+    assert np.array_equal(~data.known, np.concatenate([s["cf"] for s in third]) == SKIPPED)
+    with pytest.raises(ValueError, match="needs counterfactual"):
+        CollectCollisionConfig(hybrid="expert-only", label_every=3)
+
+
+def test_frames_of_unknown_label_are_kept_for_history_but_never_trained_or_scored(tmp_path):
+    """Censored steps left unlabelled carry the signal with the wrong observed label (completed episodes): trained
+    on, they would blur it; the loader marks them unknown, training and scoring leave them out."""
+    from monoavoid.safety.evaluation import evaluate_collision, load_net
+    from monoavoid.safety.training import TrainCollisionConfig, train_collision
+
+    rng = np.random.default_rng(0)
+    folder = tmp_path / "data"
+    folder.mkdir()
+    parts = []
+    for e in range(40):
+        n = 30
+        features = rng.normal(0, 0.1, (n, 160)).astype(np.float32)
+        cf = np.full(n, NOT_LABELLED, np.int8)
+        collided = np.zeros(n, bool)
+        if e % 2 == 0:  # a crash: the last 10 steps show the car
+            collided[-1] = True
+            features[-10:, 0] += 1.5
+        else:  # the contingency flew steps 10-19, showing the car; never labelled
+            features[10:20, 0] += 1.5
+            cf[10:20] = CF_SKIPPED
+        parts.append({"features": features, "actions": np.ones(n, np.int8), "collided": collided,
+                      "episode": np.full(n, 100 + e, np.int64), "step": np.arange(n, dtype=np.int32), "cf": cf,
+                      "outcome": np.array(["collision" if e % 2 == 0 else "completed"])})
+    for i in range(0, 40, 10):
+        chunk = parts[i:i + 10]
+        np.savez(folder / f"shard_{i // 10:05d}.npz", **{k: np.concatenate([c[k] for c in chunk]) for k in chunk[0]})
+    data = load_collision_data(folder, labels="failure", counterfactual=True)
+    assert len(data.known) == 40 * 30 and int((~data.known).sum()) == 20 * 10
+    summary = train_collision(TrainCollisionConfig(data=(str(folder),), out_dir=str(tmp_path / "run"), batches=300,
+                                                   eval_every=300, labels="failure", counterfactual=True))
+    assert summary["data"]["unlabelled_frames"] == 200 and summary["data"]["frames"] == 1000
+    figures, p = evaluate_collision(load_net(tmp_path / "run" / "best.safetensors"), data, batches=200)
+    assert len(p) == 1200 and figures["data"]["frames"] == 1000
+    assert figures["natural"]["auroc"] > 0.99  # scored on known frames only: the signal is clean there
+    # Trained on known frames only: the car means a crash (trained on the unknown ones too, about 0.6).
+    assert p[data.known & data.labels].mean() > 0.9
+    observed = load_collision_data(folder, labels="failure")  # observed labels: every frame known
+    assert observed.known.all()

@@ -182,7 +182,7 @@ def _collect_collision(args: argparse.Namespace) -> int:
                                     depth=args.depth, workers=args.workers, policy_weights=args.policy_weights,
                                     depth_weights=args.depth_weights, course=args.course, backend=args.backend,
                                     address=args.address, hybrid=args.system, collision_weights=args.collision_weights,
-                                    counterfactual=args.counterfactual)
+                                    counterfactual=args.counterfactual, label_every=args.label_every)
     with tqdm(unit="shard", desc="collect-collision") as bar:
         def progress(done: int, total: int) -> None:
             bar.total = total
@@ -432,7 +432,8 @@ def _train_safety(args: argparse.Namespace) -> int:
     config = SafetyRoundsConfig(system=args.system, rounds=args.rounds, episodes=args.episodes,
                                 val_episodes=args.val_episodes, open_loop_data=tuple(args.open_loop_data),
                                 initial_weights=args.initial_weights, depth=args.depth, course=args.course,
-                                counterfactual=not args.observed_only, batches=args.batches, out_dir=args.out,
+                                counterfactual=not args.observed_only, label_every=args.label_every,
+                                history=_history(args.history), ema=args.ema, batches=args.batches, out_dir=args.out,
                                 workers=args.workers, backend=args.backend, address=args.address)
     report = train_safety(config, progress=print)
     for entry in report["rounds"]:
@@ -441,6 +442,12 @@ def _train_safety(args: argparse.Namespace) -> int:
               f"out of bounds {v['out_of_bounds_rate']:.3f}  ({entry['weights']})")
     print(f"chosen: round {report['chosen_round']} ({report['choice_rule']}); {args.out}/rounds.json")
     return 0
+
+
+def _add_label_every_flag(parser) -> None:
+    parser.add_argument("--label-every", type=int, default=1, metavar="K",
+                        help="counterfactual labels on every K-th censored step of an episode only (about 1/K of "
+                             "their env steps; the others are left out of training; default 1: all)")
 
 
 def _add_train_safety(sub) -> None:
@@ -458,6 +465,11 @@ def _add_train_safety(sub) -> None:
     safety.add_argument("--batches", type=int, default=20_000, help="training batches per round")
     safety.add_argument("--observed-only", action="store_true",
                         help="no counterfactual labels: observed outcomes only (DAgger-style)")
+    _add_label_every_flag(safety)
+    safety.add_argument("--history", default="none",
+                        help="the predictor's earlier frames, in steps back (e.g. 10,20); 'none': the paper's one")
+    safety.add_argument("--ema", type=float, default=0.0,
+                        help="keep and validate a moving average of the weights with this decay per batch (0: off)")
     safety.add_argument("--out", default="runs/safety")
     _add_course_flag(safety)
     _add_workers_flags(safety)
@@ -640,6 +652,7 @@ def _add_collision_commands(sub) -> None:
     collect.add_argument("--counterfactual", action="store_true",
                          help="--system: also label the steps a hand-over censors by flying the pilot from a "
                               "snapshot of the simulator")
+    _add_label_every_flag(collect)
     _add_course_flag(collect)
     collect.set_defaults(func=_collect_collision)
 

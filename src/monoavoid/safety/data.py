@@ -4,7 +4,9 @@ horizon can change without recollecting.
 
 A shard (`shard_NNNNN.npz`) holds whole episodes: per step the 160-vector the pilot saw (`features`), the paper
 action nearest to what it flew (`actions`), whether that step ended in a collision (`collided`), the course seed
-(`episode`) and the step index (`step`); and one `outcome` per episode.
+(`episode`) and the step index (`step`); and one `outcome` per episode. A hybrid's shards (`collect-collision
+--system S`) also hold `cf`: the counterfactual label of each censored step (system/closed_loop.py), `CF_NONE`
+where none is needed, `CF_SKIPPED` where the collector passed over a censored step (`--label-every`).
 """
 
 from __future__ import annotations
@@ -17,6 +19,10 @@ import numpy as np
 from monoavoid.safety.labels import HORIZON_STEPS, episode_labels
 
 SOURCE_SHIFT = 40  # episode ids of the n-th folder loaded together are course seed + (n << 40)
+CF_NONE = -1
+"""`cf` of a step whose real outcome is the nominal pilot's own (not censored): its observed label stands."""
+CF_SKIPPED = -2
+"""`cf` of a censored step the collector left unlabelled (`label_every` > 1): no label is known for it."""
 
 
 def shard_name(index: int) -> str:
@@ -48,6 +54,9 @@ class CollisionData:
     step: np.ndarray  # [N]
     labels: np.ndarray  # [N] bool: collision within the horizon
     outcomes: dict[int, str]  # episode id -> outcome
+    known: np.ndarray  # [N] bool: the label is known (False: a censored step left unlabelled, `CF_SKIPPED`)
+    """Frames of unknown label stay in the data (they are the history of the frames after them) but are never
+    trained or scored on."""
 
     @property
     def episodes(self) -> int:
@@ -56,7 +65,8 @@ class CollisionData:
     def subset(self, mask: np.ndarray) -> CollisionData:
         seeds = set(np.unique(self.episode[mask]).tolist())
         return CollisionData(self.features[mask], self.actions[mask], self.collided[mask], self.episode[mask],
-                             self.step[mask], self.labels[mask], {s: o for s, o in self.outcomes.items() if s in seeds})
+                             self.step[mask], self.labels[mask], {s: o for s, o in self.outcomes.items() if s in seeds},
+                             self.known[mask])
 
 
 FAILURES = {"collision": ("collision",), "failure": ("collision", "out_of_bounds")}
@@ -90,7 +100,7 @@ def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS, labels:
                 for key in parts:
                     parts[key].append(shard[key])
                 if counterfactual:  # a shard without them (a pilot flying alone: nothing censored) keeps its own
-                    cf_parts.append(shard["cf"] if "cf" in shard else np.full(len(shard["features"]), -1, np.int8))
+                    cf_parts.append(shard["cf"] if "cf" in shard else np.full(len(shard["features"]), CF_NONE, np.int8))
                 parts["episode"][-1] = parts["episode"][-1] + (source << SOURCE_SHIFT)
                 episode = parts["episode"][-1]
                 starts = np.flatnonzero(np.r_[True, np.diff(episode) != 0])
@@ -105,8 +115,10 @@ def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS, labels:
         events = events.copy()
         events[np.flatnonzero(last)[failed]] = True
     positive = episode_labels(events, arrays["episode"], horizon)
+    known = np.ones(len(positive), bool)
     if counterfactual:  # where the hand-over censored the real outcome, what the nominal pilot's own flight did
         cf = np.concatenate(cf_parts)
         positive = np.where(cf >= 0, cf == 1, positive)
+        known = cf != CF_SKIPPED
     return CollisionData(arrays["features"], arrays["actions"].astype(np.int64), arrays["collided"].astype(bool),
-                         arrays["episode"], arrays["step"], positive, outcomes)
+                         arrays["episode"], arrays["step"], positive, outcomes, known)

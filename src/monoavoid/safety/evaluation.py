@@ -26,15 +26,18 @@ def load_net(weights: str | Path) -> AnyCollisionNet:
 
 def evaluate_collision(net: AnyCollisionNet, data: CollisionData, seed: int = 0, batches: int = 25_000,
                        threshold: float = 0.5) -> tuple[dict, np.ndarray]:
-    """Figures of `net` on `data`; returns (figures, per-frame probabilities)."""
+    """Figures of `net` on `data` (the frames of known label; the alarms of whole episodes); returns (figures,
+    per-frame probabilities of every frame)."""
     p = predict(net, network_inputs(net, data), data.actions)
-    figures = paper_protocol(p, data.labels, batches=batches, seed=seed, threshold=threshold)
-    figures["interval"] = protocol_interval(p, data.labels, data.episode, threshold)
-    figures["natural"] = natural_balance(p, data.labels, threshold)
-    figures["reliability"] = reliability(p, data.labels)
+    known = data.known
+    figures = paper_protocol(p[known], data.labels[known], batches=batches, seed=seed, threshold=threshold)
+    figures["interval"] = protocol_interval(p[known], data.labels[known], data.episode[known], threshold)
+    figures["natural"] = natural_balance(p[known], data.labels[known], threshold)
+    figures["reliability"] = reliability(p[known], data.labels[known])
     figures["alarms"] = alarm_statistics(p, data.labels, data.collided, data.episode, threshold)
     outcomes = list(data.outcomes.values())
-    figures["data"] = {"episodes": data.episodes, "frames": len(data.labels), "positive_frames": int(data.labels.sum()),
+    figures["data"] = {"episodes": data.episodes, "frames": int(known.sum()),
+                       "positive_frames": int((data.labels & known).sum()), "unlabelled_frames": int((~known).sum()),
                        "collision_episodes": outcomes.count("collision"), "threshold": threshold}
     return figures, p
 

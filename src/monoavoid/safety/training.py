@@ -146,20 +146,24 @@ def _split(config: TrainCollisionConfig, data: CollisionData) -> Split:
     _, val_mask = split_by_episode(data.subset(own), config.val_fraction, config.seed)
     val = data.subset(own).subset(val_mask)
     train = data.subset(~np.isin(data.episode, val.episode))
-    if not train.labels.any() or not val.labels.any():
-        raise ValueError(f"{', '.join(config.data)}: {int(train.labels.sum())} positive training frames and "
-                         f"{int(val.labels.sum())} positive validation frames; collect more episodes (or a pilot "
+    train_pos, val_pos = int((train.labels & train.known).sum()), int((val.labels & val.known).sum())
+    if not train_pos or not val_pos:
+        raise ValueError(f"{', '.join(config.data)}: {train_pos} positive training frames and "
+                         f"{val_pos} positive validation frames; collect more episodes (or a pilot "
                          "that collides more)")
-    sizes = {"frames": len(data.labels), "positive_frames": int(data.labels.sum()), "episodes": data.episodes,
-             "train_frames": len(train.labels), "train_positive_frames": int(train.labels.sum()),
-             "val_frames": len(val.labels), "val_positive_frames": int(val.labels.sum()),
-             "val_episodes": val.episodes}
+    # Frames of unknown label (censored steps the collector left unlabelled) are counted apart: never trained on.
+    sizes = {"frames": int(data.known.sum()), "positive_frames": int((data.labels & data.known).sum()),
+             "episodes": data.episodes, "train_frames": int(train.known.sum()), "train_positive_frames": train_pos,
+             "val_frames": int(val.known.sum()), "val_positive_frames": val_pos, "val_episodes": val.episodes,
+             "unlabelled_frames": int((~data.known).sum())}
     return train, val, sizes
 
 
 def _validation_entry(p: np.ndarray, val: CollisionData, seed: int) -> dict:
-    natural = natural_balance(p, val.labels)
-    protocol = paper_protocol(p, val.labels, batches=2_000, seed=seed)
+    """Validation figures of the probabilities `p` of every frame of `val`, on the frames of known label."""
+    p, labels = p[val.known], val.labels[val.known]
+    natural = natural_balance(p, labels)
+    protocol = paper_protocol(p, labels, batches=2_000, seed=seed)
     return {"val_loss": natural["cross_entropy"], "val_ap": natural["average_precision"],
             "val_auroc": natural["auroc"], "val_recall": natural["recall"], "val_precision": natural["precision"],
             "val_protocol_f1": protocol["f1"], "val_protocol_recall": protocol["recall"]}
@@ -220,7 +224,7 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
     torch.manual_seed(seed)
     out.mkdir(parents=True, exist_ok=True)
     train, val, sizes = split
-    pos, neg = np.flatnonzero(train.labels), np.flatnonzero(~train.labels)
+    pos, neg = np.flatnonzero(train.labels & train.known), np.flatnonzero(~train.labels & train.known)
     log.info("data: %s", sizes)
     net = CollisionNet(history=config.history)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)

@@ -9,7 +9,9 @@ contingency's, not the nominal pilot's. Counterfactual labels (those steps only)
 (`StreetCourseEnv.snapshot`), fly the intended action and then the nominal pilot for up to `horizon` steps,
 note whether that fails, restore; the real flight then goes on exactly as if nothing had happened. Steps before
 a hand-over are labelled from snapshots kept for the last `horizon` - 1 nominal steps. Each counterfactual costs up
-to `horizon` env steps; the shard records how many (`cf_env_steps`).
+to `horizon` env steps; the shard records how many (`cf_env_steps`). With `label_every` = k > 1 only every k-th
+censored step of an episode is flown (the others are marked `SKIPPED`, and the loader leaves them out of training
+and validation): about 1/k of the counterfactual cost, for labels on 1/k of the censored steps.
 """
 
 from __future__ import annotations
@@ -20,12 +22,14 @@ from typing import Any
 import numpy as np
 
 from monoavoid.features import feature_vector
+from monoavoid.safety.data import CF_NONE, CF_SKIPPED
 from monoavoid.safety.labels import HORIZON_STEPS
 from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.sim.rollout import CONTINGENCY, rollout
 
 FAILURES = ("collision", "out_of_bounds")
-NOT_LABELLED = -1
+NOT_LABELLED = CF_NONE
+SKIPPED = CF_SKIPPED
 
 
 def counterfactual_failure(env: Any, nominal: Any, intended: Any, horizon: int = HORIZON_STEPS) -> tuple[bool, int]:
@@ -49,11 +53,14 @@ def counterfactual_failure(env: Any, nominal: Any, intended: Any, horizon: int =
 
 
 def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfactual: bool = True,
-                          horizon: int = HORIZON_STEPS) -> dict[str, np.ndarray]:
+                          horizon: int = HORIZON_STEPS, label_every: int = 1) -> dict[str, np.ndarray]:
     """One episode of `hybrid` (a HybridPilot) on course `seed`. Per step: `features`, `actions` (the paper action
     nearest the nominal pilot's intended one: what the predictor is asked about), `flown` (nearest to what was
     flown), `controller` (1 where the contingency flew), `collided`, `episode`, `step`, `cf` (counterfactual
-    failure 0/1, or -1 where not needed); per episode `outcome` and `cf_env_steps` (what the labels cost)."""
+    failure 0/1, `NOT_LABELLED` where not needed, `SKIPPED` where `label_every` passed over a censored step);
+    per episode `outcome` and `cf_env_steps` (what the labels cost)."""
+    if label_every < 1:
+        raise ValueError(f"label_every must be >= 1 (1: label every censored step), got {label_every}")
     base = env.unwrapped
     nominal = hybrid.nominal
     features: list[np.ndarray] = []
@@ -62,19 +69,27 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
     controllers: list[int] = []
     cf: list[int] = []
     cost = 0
+    censored = 0  # censored steps met so far in this episode: every `label_every`-th is flown
     recent: deque[tuple[int, Any, Any]] = deque(maxlen=max(horizon - 1, 0))  # (step, snapshot, intended)
 
     def label(step: int, snapshot: Any, intended: Any) -> None:
-        nonlocal cost
-        here = base.snapshot()
-        base.restore(snapshot)
-        failed, steps = counterfactual_failure(env, nominal, intended, horizon)
-        base.restore(here)
+        """The counterfactual label of censored step `step` from its snapshot (the env is left where it was)."""
+        nonlocal cost, censored
+        censored += 1
+        if (censored - 1) % label_every:
+            cf[step] = SKIPPED
+            return
+        if snapshot is None:  # from the env's current state (counterfactual_failure restores it)
+            failed, steps = counterfactual_failure(env, nominal, intended, horizon)
+        else:
+            here = base.snapshot()
+            base.restore(snapshot)
+            failed, steps = counterfactual_failure(env, nominal, intended, horizon)
+            base.restore(here)
         cf[step] = int(failed)
         cost += steps
 
     def record(obs: dict[str, np.ndarray], action: Any, controller: str) -> None:
-        nonlocal cost
         step = len(features)
         took_over = controller == CONTINGENCY
         # What the nominal pilot would fly here (the hybrid asked its predictor about exactly this when the
@@ -90,9 +105,7 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
         if took_over:
             while recent:  # the nominal steps just before a hand-over: their real outcome is now censored
                 label(*recent.popleft())
-            failed, steps = counterfactual_failure(env, nominal, intended, horizon)
-            cf[step] = int(failed)
-            cost += steps
+            label(step, None, intended)  # from here
         elif horizon > 1:
             recent.append((step, base.snapshot(), intended))
 

@@ -63,6 +63,9 @@ class CollectCollisionConfig:
     """The predictor guarding the hybrid (default: the shipped one for its nominal pilot)."""
     counterfactual: bool = False
     """With a hybrid: also label the censored steps by flying the nominal pilot from a snapshot."""
+    label_every: int = 1
+    """With counterfactual labels: fly every k-th censored step of an episode only (about 1/k of their cost; the
+    others are left out of training, system/closed_loop.py)."""
 
     def __post_init__(self) -> None:
         check_backend(self.backend, self.address)
@@ -78,6 +81,9 @@ class CollectCollisionConfig:
             raise ValueError(f"depth must be 'true' or 'estimated', got {self.depth!r}")
         if self.episodes < 1 or self.workers < 1 or self.episodes_per_shard < 1:
             raise ValueError("episodes, workers and episodes_per_shard must all be >= 1")
+        if self.label_every < 1 or (self.label_every > 1 and not self.counterfactual):
+            raise ValueError(f"label_every (every k-th censored step flown) must be >= 1 and needs counterfactual "
+                             f"labels (--counterfactual), got {self.label_every}")
 
     @property
     def system(self) -> SystemConfig:
@@ -121,8 +127,8 @@ def _collect_shard(state: tuple[Any, Any, CollectCollisionConfig], index: int) -
     last = min(config.seed + config.episodes, first + config.episodes_per_shard)
     key = depth_key(config.depth)
     if config.hybrid is not None:
-        episodes = [fly_hybrid_and_record(env, pilot, seed, key, config.counterfactual)
-                    for seed in range(first, last)]
+        episodes = [fly_hybrid_and_record(env, pilot, seed, key, config.counterfactual,
+                                          label_every=config.label_every) for seed in range(first, last)]
     else:
         episodes = [fly_and_record(env, pilot, seed, key) for seed in range(first, last)]
     return {name: np.concatenate([e[name] for e in episodes]) for name in episodes[0]}
@@ -161,10 +167,11 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
     if path.exists():
         previous = json.loads(path.read_text())
         previous.setdefault("config", {}).setdefault("course", "paper")  # older folders flew the paper's course
-        for key, before in (("hybrid", None), ("collision_weights", None), ("counterfactual", False)):
+        for key, before in (("hybrid", None), ("collision_weights", None), ("counterfactual", False),
+                            ("label_every", 1)):
             previous["config"].setdefault(key, before)  # older folders: the pilot alone
         for key in ("pilot", "seed", "depth", "episodes_per_shard", "policy_weights", "depth_weights", "course",
-                    "hybrid", "collision_weights", "counterfactual"):
+                    "hybrid", "collision_weights", "counterfactual", "label_every"):
             if previous["config"].get(key) != wanted["config"][key]:
                 raise ValueError(f"{out} was collected with {key}={previous['config'].get(key)!r}, not "
                                  f"{wanted['config'][key]!r}; resume with the same settings or collect into a new "

@@ -48,6 +48,8 @@ class SafetyRoundsConfig:
     depth: str = "estimated"
     course: str = "paper"
     counterfactual: bool = True
+    label_every: int = 1
+    """Counterfactual labels on every k-th censored step only (collect-collision --label-every)."""
     batches: int = 20_000
     history: tuple[int, ...] = ()
     ema: float = 0.0
@@ -64,6 +66,8 @@ class SafetyRoundsConfig:
             raise ValueError(f"system must be one of {', '.join(HYBRIDS)}, got {self.system!r}")
         if self.rounds < 0 or self.episodes < 1 or self.val_episodes < 1 or self.batches < 1:
             raise ValueError("rounds must be >= 0 and episodes, val_episodes and batches >= 1")
+        if self.label_every < 1 or (self.label_every > 1 and not self.counterfactual):
+            raise ValueError(f"label_every must be >= 1 and needs counterfactual labels, got {self.label_every}")
 
 
 def _validate(config: SafetyRoundsConfig, weights: str, name: str) -> dict:
@@ -105,7 +109,8 @@ def train_safety(config: SafetyRoundsConfig, progress: Callable[[str], None] | N
         say(f"round {k}: {config.system} with {weights} flies {config.episodes} courses into {folder}")
         collected = collect_collision(CollectCollisionConfig(
             hybrid=config.system, collision_weights=weights, counterfactual=config.counterfactual,
-            episodes=config.episodes, seed=config.seed + (k - 1) * config.episodes, out_dir=str(folder),
+            label_every=config.label_every, episodes=config.episodes, seed=config.seed + (k - 1) * config.episodes,
+            out_dir=str(folder),
             depth=config.depth, course=config.course, workers=config.workers, backend=config.backend,
             address=config.address))
         data.append(str(folder))

@@ -79,7 +79,35 @@ def _censored_steps(controller: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.slow
-def test_labelling_every_third_censored_step_flies_a_third_and_agrees_with_the_full_labels(tmp_path):
+@pytest.mark.parametrize("course", ["mix", "moving", "noisy-odometry"])
+def test_the_steps_before_a_hand_over_share_its_flight_and_get_the_labels_of_their_own(course):
+    """The nominal pilot's flight from a step before a hand-over is the real flight to the hand-over and then the
+    hand-over's counterfactual: labelled from that one flight, the labels are those of a flight of their own (the
+    env, its movers and its odometry noise replay exactly), at a fraction of the env steps."""
+    from monoavoid.sim.wrappers import depth_key
+    from monoavoid.system.closed_loop import fly_hybrid_and_record
+    from monoavoid.system.systems import SystemConfig, make_system
+
+    env, pilot = make_system(SystemConfig(system="expert-only", depth="true", course=course))
+    try:
+        handovers = 0
+        for seed in (20, 21):
+            shared = fly_hybrid_and_record(env, pilot, seed, depth_key("true"))
+            own = fly_hybrid_and_record(env, pilot, seed, depth_key("true"), share_handover_flight=False)
+            assert np.array_equal(shared["features"], own["features"])
+            assert np.array_equal(shared["cf"], own["cf"])
+            assert np.array_equal(shared["cf"] != NOT_LABELLED, _censored_steps(shared["controller"]))
+            before_handover = _censored_steps(shared["controller"]) & ~shared["controller"].astype(bool)
+            # each flight of its own costs at least one env step, and the shared ones cost none
+            assert own["cf_env_steps"][0] - shared["cf_env_steps"][0] >= before_handover.sum() > 0
+            handovers += int((np.diff(np.r_[0, shared["controller"]]) == 1).sum())
+        assert handovers > 0
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+def test_labelling_every_third_contingency_step_flies_fewer_and_agrees_with_the_full_labels(tmp_path):
     def collect(folder: str, label_every: int) -> list[dict]:
         collect_collision(CollectCollisionConfig(
             hybrid="expert-only", depth="true", episodes=2, seed=20, workers=1, out_dir=str(tmp_path / folder),
@@ -93,11 +121,14 @@ def test_labelling_every_third_censored_step_flies_a_third_and_agrees_with_the_f
     full, third = collect("full", 1), collect("third", 3)
     for a, b in zip(full, third, strict=True):
         assert np.array_equal(a["features"], b["features"])  # the counterfactuals leave the real flight alone
-        censored = _censored_steps(a["controller"])
-        chosen = np.flatnonzero(censored)[::3]  # the 1st, 4th, 7th ... censored step of the episode
-        assert np.array_equal(np.flatnonzero(b["cf"] >= 0), chosen)
+        controller = a["controller"]
+        since_handover = np.zeros(len(controller), int)  # contingency steps since the activation's first
+        for i in range(1, len(controller)):
+            since_handover[i] = since_handover[i - 1] + 1 if controller[i] and controller[i - 1] else 0
+        chosen = _censored_steps(controller) & ~(controller.astype(bool) & (since_handover % 3 != 0))
+        assert np.array_equal(b["cf"] >= 0, chosen)  # before hand-overs: all; in an activation: its 1st, 4th, ...
         assert np.array_equal(b["cf"][chosen], a["cf"][chosen])  # the same flights, the same verdicts
-        assert np.array_equal(b["cf"] == SKIPPED, censored & (b["cf"] < 0))
+        assert np.array_equal(b["cf"] == SKIPPED, _censored_steps(controller) & ~chosen)
         assert 0 < b["cf_env_steps"].sum() < 0.6 * a["cf_env_steps"].sum()
     data = load_collision_data(tmp_path / "third", labels="failure", counterfactual=True)
     assert np.array_equal(~data.known, np.concatenate([s["cf"] for s in third]) == SKIPPED)

@@ -7,11 +7,16 @@ the data set's loader makes them from the stored outcome (`safety.data`, `labels
 censored where the contingency flew, or took over within the horizon: the real outcome there is the
 contingency's, not the nominal pilot's. Counterfactual labels (those steps only): snapshot the simulator
 (`StreetCourseEnv.snapshot`), fly the intended action and then the nominal pilot for up to `horizon` steps,
-note whether that fails, restore; the real flight then goes on exactly as if nothing had happened. Steps before
-a hand-over are labelled from snapshots kept for the last `horizon` - 1 nominal steps. Each counterfactual costs up
-to `horizon` env steps; the shard records how many (`cf_env_steps`). With `label_every` = k > 1 only every k-th
-censored step of an episode is flown (the others are marked `SKIPPED`, and the loader leaves them out of training
-and validation): about 1/k of the counterfactual cost, for labels on 1/k of the censored steps.
+note whether that fails, restore; the real flight then goes on exactly as if nothing had happened.
+
+The steps just before a hand-over need no flight of their own. The nominal pilot flew them, so its flight from
+step t (t < h, the hand-over) *is* the real flight up to step h and, from there, the counterfactual flight of
+step h; the simulator, the env's noise and the nominal pilot being deterministic, step t's label is whether
+step h's flight fails within its first `horizon` - (h - t) steps (`share_handover_flight`; False flies each from
+a snapshot of its own, for about ten times the cost, and the test that the two agree). Each counterfactual
+costs up to `horizon` env steps; the shard records how many (`cf_env_steps`). With `label_every` = k > 1, of
+the contingency-flown steps after a hand-over's first only every k-th is flown (the others are marked `SKIPPED`,
+and the loader leaves them out of training and validation).
 """
 
 from __future__ import annotations
@@ -53,7 +58,8 @@ def counterfactual_failure(env: Any, nominal: Any, intended: Any, horizon: int =
 
 
 def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfactual: bool = True,
-                          horizon: int = HORIZON_STEPS, label_every: int = 1) -> dict[str, np.ndarray]:
+                          horizon: int = HORIZON_STEPS, label_every: int = 1,
+                          share_handover_flight: bool = True) -> dict[str, np.ndarray]:
     """One episode of `hybrid` (a HybridPilot) on course `seed`. Per step: `features`, `actions` (the paper action
     nearest the nominal pilot's intended one: what the predictor is asked about), `flown` (nearest to what was
     flown), `controller` (1 where the contingency flew), `collided`, `episode`, `step`, `cf` (counterfactual
@@ -69,29 +75,28 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
     controllers: list[int] = []
     cf: list[int] = []
     cost = 0
-    censored = 0  # censored steps met so far in this episode: every `label_every`-th is flown
-    recent: deque[tuple[int, Any, Any]] = deque(maxlen=max(horizon - 1, 0))  # (step, snapshot, intended)
+    since_handover = 0  # contingency-flown steps since the last hand-over
+    # The nominal steps since the last contingency step, at most horizon - 1: (step, snapshot or None, intended).
+    recent: deque[tuple[int, Any, Any]] = deque(maxlen=max(horizon - 1, 0))
 
-    def label(step: int, snapshot: Any, intended: Any) -> None:
-        """The counterfactual label of censored step `step` from its snapshot (the env is left where it was)."""
-        nonlocal cost, censored
-        censored += 1
-        if (censored - 1) % label_every:
-            cf[step] = SKIPPED
-            return
-        if snapshot is None:  # from the env's current state (counterfactual_failure restores it)
+    def fly(snapshot: Any, intended: Any) -> tuple[bool, int]:
+        """The counterfactual flight of `intended` from `snapshot` (None: from here); the env is left where it was."""
+        nonlocal cost
+        if snapshot is None:
             failed, steps = counterfactual_failure(env, nominal, intended, horizon)
         else:
             here = base.snapshot()
             base.restore(snapshot)
             failed, steps = counterfactual_failure(env, nominal, intended, horizon)
             base.restore(here)
-        cf[step] = int(failed)
         cost += steps
+        return failed, steps
 
     def record(obs: dict[str, np.ndarray], action: Any, controller: str) -> None:
+        nonlocal since_handover
         step = len(features)
         took_over = controller == CONTINGENCY
+        handover = took_over and (step == 0 or not controllers[-1])
         # What the nominal pilot would fly here (the hybrid asked its predictor about exactly this when the
         # nominal pilot flew; the shipped nominal pilots are stateless, so asking again changes nothing).
         intended = action if not took_over else nominal.act(obs)
@@ -102,12 +107,22 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
         cf.append(NOT_LABELLED)
         if not counterfactual:
             return
-        if took_over:
-            while recent:  # the nominal steps just before a hand-over: their real outcome is now censored
-                label(*recent.popleft())
-            label(step, None, intended)  # from here
-        elif horizon > 1:
-            recent.append((step, base.snapshot(), intended))
+        if not took_over:
+            if horizon > 1:
+                recent.append((step, None if share_handover_flight else base.snapshot(), intended))
+            return
+        since_handover = 0 if handover else since_handover + 1
+        if since_handover % label_every:
+            cf[step] = SKIPPED
+            return
+        failed, steps = fly(None, intended)
+        cf[step] = int(failed)
+        while recent:  # the nominal steps just before the hand-over: their real outcome is now censored
+            before, snapshot, its_intended = recent.popleft()
+            if share_handover_flight:  # its flight is the real one to here, then this one: failed within the rest?
+                cf[before] = int(failed and steps <= horizon - (step - before))
+            else:
+                cf[before] = int(fly(snapshot, its_intended)[0])
 
     row = rollout(env, hybrid, seed, on_step=record)
     n = len(features)

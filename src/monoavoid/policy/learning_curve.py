@@ -13,7 +13,7 @@ def plot_learning_curve(runs: dict[str, list[dict]], path: str | Path, validatio
     `validation`: select-policy candidates (weights path, completion_mean), drawn as stars at their env steps
     (filled: the raw network, hollow: its averaged twin)."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig, ax = plt.subplots(figsize=(9.5, 4))
     for (label, evaluations), colour in zip(runs.items(), ["tab:blue", "tab:orange", "tab:green", "tab:red"],
                                             strict=False):
         steps = [e["env_steps"] / 1000 for e in evaluations]
@@ -33,9 +33,9 @@ def plot_learning_curve(runs: dict[str, list[dict]], path: str | Path, validatio
             ax.plot(thousands, row["completion_mean"], "*", ms=9, color="black", mfc="none" if averaged else "black")
     if validation:
         ax.plot([], [], "*", color="black", label="validation courses (hollow: averaged network)")
-    ax.axhline(0.8, color="grey", lw=0.8, ls="--")
+    ax.axhline(0.8, color="grey", lw=0.8, ls="--", label="80 % (the paper's policy: 81.9 %)")
     ax.set(xlabel="env steps (thousands)", ylabel="greedy rate on held-out courses", ylim=(-0.02, 1.08),
            title="Rainbow learning curve (greedy evaluation, noise off)")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # outside: the curves end bottom right
     fig.tight_layout()
     return save_figure(fig, path)

@@ -25,9 +25,12 @@ def test_one_round_of_the_safety_layer_collects_trains_validates_and_resumes(tmp
     synthetic_collision_shards(tmp_path / "open_loop")
     argv = ["train-safety", "--system", "expert-only", "--depth", "true", "--rounds", "1", "--episodes", "2",
             "--val-episodes", "2", "--batches", "40", "--open-loop-data", str(tmp_path / "open_loop"),
-            "--out", str(tmp_path / "safety"), "--workers", "1"]
+            "--out", str(tmp_path / "safety"), "--workers", "1", "--label-every", "2", "--history", "10"]
     assert main(argv) == 0
     report = json.loads((tmp_path / "safety" / "rounds.json").read_text())
+    assert report["config"]["label_every"] == 2 and report["config"]["history"] == [10]
+    manifest = json.loads((tmp_path / "safety" / "data_round1" / "manifest.json").read_text())
+    assert manifest["config"]["label_every"] == 2  # the collection was thinned as asked
     assert [r["round"] for r in report["rounds"]] == [0, 1] and report["chosen_round"] in (0, 1)
     assert report["rounds"][1]["data"][-1].endswith("data_round1")
     assert report["rounds"][1]["collected"]["episodes"] == 2

@@ -3,6 +3,8 @@ who flew, the nominal pilot's intended action and the counterfactual labels of t
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -136,6 +138,120 @@ def test_labelling_every_third_contingency_step_flies_fewer_and_agrees_with_the_
         CollectCollisionConfig(hybrid="expert-only", label_every=3)
 
 
+class _Lanes:
+    """A stand-in for StreetCourseEnv without MuJoCo (fast): the drone's lane 0..10 moves by the action's lateral
+    command plus seeded noise, obstacles sit in seeded (step, lane) cells; it ends in a collision, out of bounds,
+    completion or a nominal-step timeout; `snapshot`/`restore` hold everything, the noise generator included."""
+
+    length = 120
+
+    def __init__(self) -> None:
+        self.unwrapped = self
+
+    def reset(self, seed=None, options=None):
+        self.rng = np.random.default_rng(seed)
+        self.obstacles = self.rng.random((self.length + 1, 11)) < 0.08
+        self.y, self.steps, self.nominal_steps, self.contingency_active = 5, 0, 0, False
+        return self._obs(), {"x_m": 0.0, "y_m": 5.0}
+
+    def _obs(self):
+        depth = np.zeros((9, 16), np.float32)
+        depth[0, :2] = self.y, self.steps
+        return {"depth": depth, "kinematics": np.zeros(16, np.float32)}
+
+    def snapshot(self):
+        return self.y, self.steps, self.nominal_steps, self.contingency_active, copy.deepcopy(self.rng.bit_generator.state)
+
+    def restore(self, snapshot):
+        self.y, self.steps, self.nominal_steps, self.contingency_active, state = snapshot
+        self.rng.bit_generator.state = copy.deepcopy(state)
+
+    def set_contingency_active(self, active):
+        self.contingency_active = bool(active)
+
+    def step(self, action):
+        noise = int(self.rng.random() < 0.2) * int(self.rng.choice([-1, 1]))
+        self.y += round(float(action[1])) + noise
+        self.steps += 1
+        self.nominal_steps += not self.contingency_active
+        outcome = None
+        if not 0 <= self.y <= 10:
+            outcome = "out_of_bounds"
+        elif self.obstacles[self.steps, self.y]:
+            outcome = "collision"
+        elif self.steps >= self.length:
+            outcome = "completed"
+        elif self.nominal_steps >= self.length - 20:
+            outcome = "timeout"
+        info = {"outcome": outcome, "steps": self.steps, "nominal_steps": self.nominal_steps,
+                "x_m": float(self.steps), "y_m": float(self.y)}
+        return self._obs(), 0.0, outcome in ("collision", "out_of_bounds", "completed"), outcome == "timeout", info
+
+
+class _Weaver:
+    """The nominal pilot: weaves a lane a step, turning every 7 steps (stateless)."""
+
+    def reset(self, seed=None):
+        pass
+
+    def act(self, obs):
+        return np.array([0.3, 1.0 if int(obs["depth"][0, 1]) // 7 % 2 == 0 else -1.0, 0.0], np.float32)
+
+
+class _ScheduledHybrid:
+    """Hands over on a seeded schedule of activations, some beginning the step after the last one ended."""
+
+    def __init__(self, seed: int) -> None:
+        rng = np.random.default_rng(seed)
+        self.starts, self.active = set(), np.zeros(400, bool)
+        t = 0
+        while t < 400:
+            t += 0 if rng.random() < 0.3 else int(rng.integers(1, 25))  # 0: straight after the last one
+            self.starts.add(t)
+            length = int(rng.integers(1, 15))
+            self.active[t:t + length] = True
+            t += length
+        self.nominal, self.controller, self.activations = _Weaver(), "nominal", 0
+
+    def reset(self, seed=None):
+        self.activations = 0
+
+    def act(self, obs):
+        y, t = int(obs["depth"][0, 0]), int(obs["depth"][0, 1])
+        if not self.active[t]:
+            self.controller = "nominal"
+            return self.nominal.act(obs)
+        self.activations += t in self.starts
+        self.controller = "contingency"
+        return np.array([0.3, float(np.sign(5 - y)), 0.0], np.float32)
+
+
+def test_shared_hand_over_flights_give_each_step_the_label_of_its_own_flight_on_a_stand_in_course():
+    """Fast and exhaustive where the MuJoCo tests are slow and few: 150 seeded courses and hand-over schedules,
+    every censored step labelled both ways, including the boundary `steps == horizon - (h - t)`."""
+    from monoavoid.system.closed_loop import fly_hybrid_and_record
+
+    env = _Lanes()
+    before_handover = []
+    for seed in range(150):
+        hybrid = _ScheduledHybrid(seed + 1000)
+        full = fly_hybrid_and_record(env, hybrid, seed, "depth")
+        own = fly_hybrid_and_record(env, hybrid, seed, "depth", share_handover_flight=False)
+        assert np.array_equal(full["features"], own["features"]) and np.array_equal(full["cf"], own["cf"])
+        assert own["cf_env_steps"][0] >= full["cf_env_steps"][0]
+        controller = full["controller"].astype(bool)
+        before_handover.append(full["cf"][(full["cf"] >= 0) & ~controller])
+        thinned = fly_hybrid_and_record(env, hybrid, seed, "depth", label_every=3)
+        labelled = thinned["cf"] >= 0
+        assert np.array_equal(thinned["cf"][labelled], full["cf"][labelled])  # a subset of the same labels
+        assert np.array_equal(labelled | (thinned["cf"] == SKIPPED), full["cf"] >= 0)
+        steps = np.arange(len(controller))
+        begins = controller & np.isin(steps, sorted(hybrid.starts))  # every activation's first step
+        assert labelled[begins].all()  # is flown, also one that begins straight after the last ended
+    labels = np.concatenate(before_handover)
+    assert (labels == 1).sum() > 20 and (labels == 0).sum() > 20  # both verdicts, many times
+
+
 def test_frames_of_unknown_label_are_kept_for_history_but_never_trained_or_scored(tmp_path):
     """Censored steps left unlabelled carry the signal with the wrong observed label (completed episodes): trained
     on, they would blur it; the loader marks them unknown, training and scoring leave them out."""
@@ -175,3 +291,15 @@ def test_frames_of_unknown_label_are_kept_for_history_but_never_trained_or_score
     assert p[data.known & data.labels].mean() > 0.9
     observed = load_collision_data(folder, labels="failure")  # observed labels: every frame known
     assert observed.known.all()
+    # The unknown frames stay as the earlier frames of the known ones after them: a 2-frame predictor's input at
+    # step 25 of a completed episode holds step 15's (unlabelled) frame, and it trains on the known frames.
+    from monoavoid.safety.history import stacked_features
+
+    first_completed = np.flatnonzero(data.episode == 101)
+    stacked = stacked_features(data.features, data.step, (10,))
+    assert np.array_equal(stacked[first_completed[25], 160:], data.features[first_completed[15]])
+    assert not data.known[first_completed[15]] and data.known[first_completed[25]]
+    two_frames = train_collision(TrainCollisionConfig(data=(str(folder),), out_dir=str(tmp_path / "run2"), batches=100,
+                                                      eval_every=100, labels="failure", counterfactual=True,
+                                                      history=(10,)))
+    assert two_frames["data"]["unlabelled_frames"] == 200

@@ -446,8 +446,8 @@ def _train_safety(args: argparse.Namespace) -> int:
 
 def _add_label_every_flag(parser) -> None:
     parser.add_argument("--label-every", type=int, default=1, metavar="K",
-                        help="counterfactual labels on every K-th censored step of an episode only (about 1/K of "
-                             "their env steps; the others are left out of training; default 1: all)")
+                        help="counterfactual labels on every K-th contingency-flown step of an activation only (the "
+                             "first always; the others are left out of training; default 1: all)")
 
 
 def _add_train_safety(sub) -> None:

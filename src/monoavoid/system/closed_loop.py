@@ -13,9 +13,9 @@ The steps just before a hand-over need no flight of their own. The nominal pilot
 step t (t < h, the hand-over) *is* the real flight up to step h and, from there, the counterfactual flight of
 step h; the simulator, the env's noise and the nominal pilot being deterministic, step t's label is whether
 step h's flight fails within its first `horizon` - (h - t) steps (`share_handover_flight`; False flies each from
-a snapshot of its own, for about ten times the cost, and the test that the two agree). Each counterfactual
+a snapshot of its own, up to 9 more flights a hand-over, for the test that the two agree). Each counterfactual
 costs up to `horizon` env steps; the shard records how many (`cf_env_steps`). With `label_every` = k > 1, of
-the contingency-flown steps after a hand-over's first only every k-th is flown (the others are marked `SKIPPED`,
+the contingency-flown steps after an activation's first only every k-th is flown (the others are marked `SKIPPED`,
 and the loader leaves them out of training and validation).
 """
 
@@ -75,7 +75,8 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
     controllers: list[int] = []
     cf: list[int] = []
     cost = 0
-    since_handover = 0  # contingency-flown steps since the last hand-over
+    since_activation = 0  # contingency-flown steps since the activation began
+    activations = -1  # the hybrid's activation count at the last contingency step
     # The nominal steps since the last contingency step, at most horizon - 1: (step, snapshot or None, intended).
     recent: deque[tuple[int, Any, Any]] = deque(maxlen=max(horizon - 1, 0))
 
@@ -93,10 +94,12 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
         return failed, steps
 
     def record(obs: dict[str, np.ndarray], action: Any, controller: str) -> None:
-        nonlocal since_handover
+        nonlocal since_activation, activations
         step = len(features)
         took_over = controller == CONTINGENCY
-        handover = took_over and (step == 0 or not controllers[-1])
+        # An activation begins after a nominal step, or straight after the last one ended (the hybrid asks its
+        # predictor again at once and may hand over anew: that step is where it alarmed, always labelled).
+        activation_began = took_over and (step == 0 or not controllers[-1] or hybrid.activations != activations)
         # What the nominal pilot would fly here (the hybrid asked its predictor about exactly this when the
         # nominal pilot flew; the shipped nominal pilots are stateless, so asking again changes nothing).
         intended = action if not took_over else nominal.act(obs)
@@ -111,8 +114,9 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
             if horizon > 1:
                 recent.append((step, None if share_handover_flight else base.snapshot(), intended))
             return
-        since_handover = 0 if handover else since_handover + 1
-        if since_handover % label_every:
+        activations = hybrid.activations
+        since_activation = 0 if activation_began else since_activation + 1
+        if since_activation % label_every:
             cf[step] = SKIPPED
             return
         failed, steps = fly(None, intended)

@@ -64,8 +64,9 @@ class CollectCollisionConfig:
     counterfactual: bool = False
     """With a hybrid: also label the censored steps by flying the nominal pilot from a snapshot."""
     label_every: int = 1
-    """With counterfactual labels: fly every k-th censored step of an episode only (about 1/k of their cost; the
-    others are left out of training, system/closed_loop.py)."""
+    """With counterfactual labels: of each activation's contingency-flown steps, fly every k-th only (the first
+    always; the steps before a hand-over share its flight anyway); the others are left out of training
+    (system/closed_loop.py)."""
 
     def __post_init__(self) -> None:
         check_backend(self.backend, self.address)
@@ -82,8 +83,8 @@ class CollectCollisionConfig:
         if self.episodes < 1 or self.workers < 1 or self.episodes_per_shard < 1:
             raise ValueError("episodes, workers and episodes_per_shard must all be >= 1")
         if self.label_every < 1 or (self.label_every > 1 and not self.counterfactual):
-            raise ValueError(f"label_every (every k-th censored step flown) must be >= 1 and needs counterfactual "
-                             f"labels (--counterfactual), got {self.label_every}")
+            raise ValueError(f"label_every (every k-th contingency step of an activation flown) must be >= 1 and "
+                             f"needs counterfactual labels (--counterfactual), got {self.label_every}")
 
     @property
     def system(self) -> SystemConfig:
@@ -210,5 +211,10 @@ def collect_collision(config: CollectCollisionConfig, progress: Callable[[int, i
         raise RuntimeError(f"{len(failed)} shard(s) failed twice ({'; '.join(failed)}); rerun the same command "
                            "to collect them (the shards on disk are kept)")
     data = load_collision_data(out)
-    return {"episodes": data.episodes, "frames": len(data.labels), "positive_frames": int(data.labels.sum()),
-            "collisions": int(data.collided.sum())}
+    summary = {"episodes": data.episodes, "frames": len(data.labels), "positive_frames": int(data.labels.sum()),
+               "collisions": int(data.collided.sum())}
+    if config.counterfactual:  # what the safety layer trains on: failures, counterfactual where censored
+        labelled = load_collision_data(out, labels="failure", counterfactual=True)
+        summary["failure_positive_frames"] = int((labelled.labels & labelled.known).sum())
+        summary["unlabelled_frames"] = int((~labelled.known).sum())
+    return summary

@@ -49,7 +49,8 @@ class SafetyRoundsConfig:
     course: str = "paper"
     counterfactual: bool = True
     label_every: int = 1
-    """Counterfactual labels on every k-th censored step only (collect-collision --label-every)."""
+    """Of each activation's contingency-flown steps, a counterfactual label on every k-th only (collect-collision
+    --label-every; the steps before the hand-over are labelled anyway)."""
     batches: int = 20_000
     history: tuple[int, ...] = ()
     ema: float = 0.0
@@ -68,6 +69,16 @@ class SafetyRoundsConfig:
             raise ValueError("rounds must be >= 0 and episodes, val_episodes and batches >= 1")
         if self.label_every < 1 or (self.label_every > 1 and not self.counterfactual):
             raise ValueError(f"label_every must be >= 1 and needs counterfactual labels, got {self.label_every}")
+        # The training settings are checked now, not when round 1's training starts hours in.
+        trainer = _training_config(self, (), "")
+        object.__setattr__(self, "history", trainer.history)
+
+
+def _training_config(config: SafetyRoundsConfig, data: tuple[str, ...], out_dir: str) -> TrainCollisionConfig:
+    """A round's predictor training on `data` (failure labels, counterfactual ones unless observed only)."""
+    return TrainCollisionConfig(data=data, out_dir=out_dir, batches=config.batches,
+                                eval_every=min(1_000, config.batches), history=config.history, ema=config.ema,
+                                labels="failure", counterfactual=config.counterfactual)
 
 
 def _validate(config: SafetyRoundsConfig, weights: str, name: str) -> dict:
@@ -116,9 +127,7 @@ def train_safety(config: SafetyRoundsConfig, progress: Callable[[str], None] | N
         data.append(str(folder))
         run = out / f"train_round{k}"
         say(f"round {k}: training on {len(data)} folders into {run}")
-        summary = train_collision(TrainCollisionConfig(
-            data=tuple(data), out_dir=str(run), batches=config.batches, eval_every=min(1_000, config.batches),
-            history=config.history, ema=config.ema, labels="failure", counterfactual=config.counterfactual))
+        summary = train_collision(_training_config(config, tuple(data), str(run)))
         weights = str(run / "best.safetensors")
         say(f"round {k}: closed-loop validation of {weights}")
         report["rounds"].append({"round": k, "weights": weights, "data": list(data), "collected": collected,

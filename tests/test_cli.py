@@ -122,3 +122,21 @@ def test_evaluate_reruns_an_episode_whose_worker_died(tmp_path, monkeypatch, cap
     assert summary["episodes"] == 3 and summary["error_rate"] == 0.0
     seeds = sorted(int(line.split(",")[0]) for line in (tmp_path / "straight.csv").read_text().splitlines()[1:])
     assert seeds == [5, 6, 7]
+
+
+def test_an_evaluation_csv_from_before_the_hand_back_columns_still_resumes(tmp_path):
+    import csv
+
+    from monoavoid.system.evaluation import FIELDS, REQUIRED_FIELDS, _mean_of_known, _read_rows
+
+    assert set(FIELDS) - set(REQUIRED_FIELDS) == {"handback_alarms", "releases"}
+    path = tmp_path / "old.csv"
+    with open(path, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, REQUIRED_FIELDS)  # the header an older release wrote
+        writer.writeheader()
+        writer.writerow({**dict.fromkeys(REQUIRED_FIELDS, "0"), "seed": "7", "outcome": "completed", "error": ""})
+    rows = _read_rows(path, {7, 8})
+    assert list(rows) == [7]  # kept, not flown again
+    assert _mean_of_known(list(rows.values()), "handback_alarms") is None  # unknown, not zero
+    assert _mean_of_known([{"handback_alarms": "2"}, {"handback_alarms": ""}, {"handback_alarms": "0"}],
+                          "handback_alarms") == 1.0

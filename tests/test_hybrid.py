@@ -76,6 +76,40 @@ def test_threshold_is_checked_and_strict():
     assert pilot.log.controller == ["nominal"]  # "above the threshold" starts it; equal does not
 
 
+def test_the_guard_restarts_the_contingency_on_an_alarm_at_hand_back_and_counts_it():
+    # Alarm, two contingency steps, hand-back alarm (restart at once), two steps, hand-back clear.
+    predictor = ScriptedPredictor([0.9, 0.9, 0.1, 0.9])
+    contingency = TwoStepContingency()
+    pilot = HybridPilot(Nominal(), predictor, contingency, threshold=0.5)
+    for _ in range(7):
+        pilot.act({})
+    assert pilot.log.controller == ["contingency"] * 4 + ["nominal"] + ["contingency"] * 2
+    # the last alarm came two steps after a clean hand-back: an activation, not the guard firing
+    assert pilot.log.activations == 3 and pilot.log.handback_alarms == 1 and pilot.log.releases == 0
+
+
+def test_the_hand_back_cap_lets_the_nominal_pilot_fly_unchecked_after_n_alarms_in_a_row():
+    # The predictor alarms on every step: uncapped, the contingency never hands over for good.
+    uncapped = HybridPilot(Nominal(), ScriptedPredictor([0.9] * 100), TwoStepContingency())
+    for _ in range(30):
+        uncapped.act({})
+    assert uncapped.log.controller == ["contingency"] * 30 and uncapped.log.releases == 0
+    capped = HybridPilot(Nominal(), ScriptedPredictor([0.9] * 100), TwoStepContingency(), handback_cap=2,
+                         release_steps=3)
+    for _ in range(15):
+        capped.act({})
+    # The first activation, two guard restarts, then the third alarm at a hand-back in a row is released: the
+    # nominal pilot flies 3 steps though the predictor alarms; then an activation again, and two guard restarts.
+    assert capped.log.controller == ["contingency"] * 6 + ["nominal"] * 3 + ["contingency"] * 6
+    assert capped.log.activations == 6 and capped.log.handback_alarms == 3 + 2 and capped.log.releases == 1
+    assert len(capped.log.probability) == 15 and capped.log.probability[6] == pytest.approx(0.9)
+
+
+def test_the_hand_back_cap_is_checked():
+    with pytest.raises(ValueError, match="handback_cap"):
+        HybridPilot(Nominal(), ScriptedPredictor([]), TwoStepContingency(), handback_cap=0)
+
+
 def test_every_table_6_system_builds_from_the_shipped_weights():
     from monoavoid.safety.predictor import LearnedPredictor
     from monoavoid.system.systems import SystemConfig, make_system

@@ -359,6 +359,9 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
     parser.add_argument("--trigger-range", type=float, default=8.0,
                         help="--trigger corridor: obstacle in the drone's corridor nearer than this (m)")
     parser.add_argument("--threshold", type=float, default=0.5, help="P(collision) that starts the contingency")
+    parser.add_argument("--handback-cap", type=int, default=None, metavar="N",
+                        help="hybrids: after N hand-backs in a row that the predictor alarmed on, let the nominal "
+                             "pilot fly 10 steps unchecked (default: uncapped)")
     parser.add_argument("--policy-weights",
                         help="Rainbow weights for rl and the hybrids (name or path; default: shipped)")
     parser.add_argument("--collision-weights", help="collision predictor weights (name or path; default: shipped for "
@@ -372,7 +375,7 @@ def _system_config(args: argparse.Namespace):
                         trigger=args.trigger,
                         trigger_range_m=args.trigger_range, threshold=args.threshold, depth_weights=args.depth_weights,
                         policy_weights=args.policy_weights, collision_weights=args.collision_weights,
-                        course=args.course)
+                        course=args.course, handback_cap=args.handback_cap)
 
 
 # ----------------------------------------------------------------------------------------------- one per command

@@ -78,6 +78,8 @@ def rollout(env: Any, pilot: Pilot, seed: int, *, record: bool = False, on_step:
         "nominal_steps": info["nominal_steps"],
         "contingency_steps": contingency_steps,
         "activations": int(getattr(pilot, "activations", 0)),
+        "handback_alarms": int(getattr(getattr(pilot, "log", None), "handback_alarms", 0)),
+        "releases": int(getattr(getattr(pilot, "log", None), "releases", 0)),
         "final_x_m": round(info["x_m"], 3),
         "collision_with": info.get("collision_with") or "",
         "collided_after_contingency": int(info["outcome"] == "collision" and contingency_steps > 0),

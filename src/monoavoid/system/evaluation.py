@@ -27,8 +27,10 @@ from monoavoid.system.workers import check_backend, run_tasks
 from monoavoid.weights_io import atomic_write_text, git_revision
 
 log = logging.getLogger(__name__)
-FIELDS = ["seed", "outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m",
-          "collision_with", "collided_after_contingency", "wall_s", "error"]
+REQUIRED_FIELDS = ["seed", "outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m",
+                   "collision_with", "collided_after_contingency", "wall_s", "error"]
+# Added later: a CSV written before them still resumes (its rows read them as empty).
+FIELDS = [*REQUIRED_FIELDS, "handback_alarms", "releases"]
 
 
 @dataclass(frozen=True)
@@ -85,7 +87,7 @@ def _read_rows(path: Path, seeds: set[int]) -> dict[int, dict]:
         return rows
     with open(path, newline="") as handle:
         for row in csv.DictReader(handle):
-            if None in row or any(row.get(f) is None for f in FIELDS) or row["outcome"] in ("", "error"):
+            if None in row or any(row.get(f) is None for f in REQUIRED_FIELDS) or row["outcome"] in ("", "error"):
                 continue
             try:
                 seed = int(row["seed"])
@@ -94,6 +96,12 @@ def _read_rows(path: Path, seeds: set[int]) -> dict[int, dict]:
             if seed in seeds:
                 rows[seed] = row
     return rows
+
+
+def _mean_of_known(rows: list[dict], field: str) -> float | None:
+    """The mean of a later-added column over the rows that have it (None if none do)."""
+    known = [float(r[field]) for r in rows if str(r.get(field, "")) != ""]
+    return float(np.mean(known)) if known else None
 
 
 def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
@@ -122,6 +130,8 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
         "contingency_collision_rate": (collided_activated / activated.sum()) if activated.any() else None,
         "contingency_activation_rate": float(activated.mean()),
         "activations_per_episode": float(activations.mean()),
+        "handback_alarms_per_episode": _mean_of_known(rows, "handback_alarms"),
+        "releases_per_episode": _mean_of_known(rows, "releases"),
         "episode_length_mean": float(completed.mean()) if len(completed) else None,
         "episode_length_se": float(completed.std(ddof=1) / math.sqrt(len(completed))) if len(completed) > 1 else None,
         "completion_rate_se": math.sqrt(rate("completed") * (1 - rate("completed")) / n),
@@ -132,6 +142,8 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
         "definitions": {
             "episode_length": "total 10 Hz steps, over completed episodes",
             "contingency_collision_rate": "collisions among episodes in which the contingency activated at least once",
+            "handback_alarms": "activations that began the step after a hand-back: the hand-back guard firing",
+            "releases": "times the hand-back cap let the nominal pilot fly unchecked (--handback-cap)",
         },
     }
 

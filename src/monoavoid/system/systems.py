@@ -57,6 +57,9 @@ class SystemConfig:
     """Collision predictor weights (name or path; default: the shipped one for the nominal pilot)."""
     course: str = "paper"
     """The course flown: a shipped course name (`monoavoid.list_courses()`) or a .toml course file."""
+    handback_cap: int | None = None
+    """Hybrids: after this many hand-backs in a row on which the predictor alarmed (each starting the contingency
+    again at once), the nominal pilot flies 10 steps unchecked; None: uncapped (`HybridPilot`)."""
 
     def __post_init__(self) -> None:
         if self.system not in SYSTEMS:
@@ -73,6 +76,8 @@ class SystemConfig:
             raise ValueError(f"threshold must lie in [0, 1], got {self.threshold}")
         if not self.trigger_range_m > 0:
             raise ValueError(f"trigger_range_m must be > 0 m, got {self.trigger_range_m}")
+        if self.handback_cap is not None and self.handback_cap < 1:
+            raise ValueError(f"handback_cap must be >= 1 (or None: uncapped), got {self.handback_cap}")
 
     @property
     def nominal(self) -> str:
@@ -116,7 +121,8 @@ def _pilot(config: SystemConfig, env_config: EnvConfig) -> Pilot:
         contingency: Any = make_expert(config.expert, env_config, key)
     else:
         contingency = AStarPlanner(env_config, key, memory=config.astar == "improved")
-    return HybridPilot(nominal, _trigger(config, env_config, key), contingency, config.threshold)
+    return HybridPilot(nominal, _trigger(config, env_config, key), contingency, config.threshold,
+                       handback_cap=config.handback_cap)
 
 
 def make_system(name: str | SystemConfig = "hybrid-expert", depth: str | None = None,

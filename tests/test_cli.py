@@ -137,6 +137,15 @@ def test_an_evaluation_csv_from_before_the_hand_back_columns_still_resumes(tmp_p
         writer.writerow({**dict.fromkeys(REQUIRED_FIELDS, "0"), "seed": "7", "outcome": "completed", "error": ""})
     rows = _read_rows(path, {7, 8})
     assert list(rows) == [7]  # kept, not flown again
+    new = tmp_path / "new.csv"  # today's header; the last line cut by a kill inside the later columns
+    full = {**dict.fromkeys(FIELDS, "0"), "outcome": "completed", "error": "", "handback_alarms": "12"}
+    with open(new, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, FIELDS)
+        writer.writeheader()
+        writer.writerow({**full, "seed": "7"})
+        writer.writerow({**full, "seed": "8"})
+    new.write_text(new.read_text().rstrip("\r\n")[:-3])  # "...,12,0" -> "...,1"
+    assert list(_read_rows(new, {7, 8})) == [7]
     assert _mean_of_known(list(rows.values()), "handback_alarms") is None  # unknown, not zero
     assert _mean_of_known([{"handback_alarms": "2"}, {"handback_alarms": ""}, {"handback_alarms": "0"}],
                           "handback_alarms") == 1.0

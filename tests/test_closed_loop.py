@@ -124,9 +124,11 @@ def test_labelling_every_third_contingency_step_flies_fewer_and_agrees_with_the_
     for a, b in zip(full, third, strict=True):
         assert np.array_equal(a["features"], b["features"])  # the counterfactuals leave the real flight alone
         controller = a["controller"]
+        activation = a["activation"]
         since_handover = np.zeros(len(controller), int)  # contingency steps since the activation's first
         for i in range(1, len(controller)):
-            since_handover[i] = since_handover[i - 1] + 1 if controller[i] and controller[i - 1] else 0
+            same_activation = controller[i - 1] and activation[i] == activation[i - 1]
+            since_handover[i] = since_handover[i - 1] + 1 if controller[i] and same_activation else 0
         chosen = _censored_steps(controller) & ~(controller.astype(bool) & (since_handover % 3 != 0))
         assert np.array_equal(b["cf"] >= 0, chosen)  # before hand-overs: all; in an activation: its 1st, 4th, ...
         assert np.array_equal(b["cf"][chosen], a["cf"][chosen])  # the same flights, the same verdicts

@@ -134,6 +134,13 @@ def test_lead_time_and_false_alarms_by_hand():
     early[5] = 0.9
     stats = alarm_statistics(early, labels, collided, episode)
     assert stats["lead_time_steps"] == [4] and stats["false_alarms_per_episode"] == pytest.approx(1.0)
+    assert stats["undetermined_alarms"] == 0
+    # A run over a step whose label was never computed (--label-every) is undetermined, not false.
+    known = np.ones(13, bool)
+    known[11] = False
+    stats = alarm_statistics(p, labels, collided, episode, known=known)
+    assert stats["false_alarms_per_episode"] == pytest.approx(0.5) and stats["undetermined_alarms"] == 1
+    assert stats["lead_time_steps"] == [3]
 
 
 def test_training_learns_a_separable_signal_and_resumes(tmp_path):

@@ -101,8 +101,14 @@ def test_the_hand_back_cap_lets_the_nominal_pilot_fly_unchecked_after_n_alarms_i
     # The first activation, two guard restarts, then the third alarm at a hand-back in a row is released: the
     # nominal pilot flies 3 steps though the predictor alarms; then an activation again, and two guard restarts.
     assert capped.log.controller == ["contingency"] * 6 + ["nominal"] * 3 + ["contingency"] * 6
-    assert capped.log.activations == 6 and capped.log.handback_alarms == 3 + 2 and capped.log.releases == 1
+    assert capped.log.activations == 6 and capped.log.handback_alarms == 2 + 2 and capped.log.releases == 1
     assert len(capped.log.probability) == 15 and capped.log.probability[6] == pytest.approx(0.9)
+    capped.reset()  # mid-release: the next episode starts checked, with nothing counted
+    capped.predictor = ScriptedPredictor([0.9, 0.1, 0.9])
+    for _ in range(4):
+        capped.act({})
+    assert capped.log.controller == ["contingency", "contingency", "nominal", "contingency"]
+    assert capped.log.handback_alarms == 0 and capped.log.releases == 0  # a clean hand-back ends the row
 
 
 def test_the_hand_back_cap_is_checked():

@@ -31,6 +31,10 @@ def test_one_round_of_the_safety_layer_collects_trains_validates_and_resumes(tmp
     assert report["config"]["label_every"] == 2 and report["config"]["history"] == [10]
     manifest = json.loads((tmp_path / "safety" / "data_round1" / "manifest.json").read_text())
     assert manifest["config"]["label_every"] == 2  # the collection was thinned as asked
+    from monoavoid.weights_io import load_tensors
+
+    _, sidecar = load_tensors(tmp_path / "safety" / "train_round1" / "best.safetensors", "test")
+    assert sidecar["history"] == [10]  # the predictor was trained with the history asked for
     assert [r["round"] for r in report["rounds"]] == [0, 1] and report["chosen_round"] in (0, 1)
     assert report["rounds"][1]["data"][-1].endswith("data_round1")
     assert report["rounds"][1]["collected"]["episodes"] == 2

@@ -34,8 +34,9 @@ def evaluate_collision(net: AnyCollisionNet, data: CollisionData, seed: int = 0,
     figures["interval"] = protocol_interval(p[known], data.labels[known], data.episode[known], threshold)
     figures["natural"] = natural_balance(p[known], data.labels[known], threshold)
     figures["reliability"] = reliability(p[known], data.labels[known])
-    # Whole episodes (alarm runs need every frame); an alarm counts as warranted only where a known label says so.
-    figures["alarms"] = alarm_statistics(p, data.labels & known, data.collided, data.episode, threshold)
+    # Whole episodes (alarm runs need every frame); an alarm is warranted only where a known label says so, and
+    # false only where every label of its run is known.
+    figures["alarms"] = alarm_statistics(p, data.labels & known, data.collided, data.episode, threshold, known)
     outcomes = list(data.outcomes.values())
     figures["data"] = {"episodes": data.episodes, "frames": int(known.sum()),
                        "positive_frames": int((data.labels & known).sum()), "unlabelled_frames": int((~known).sum()),

@@ -137,14 +137,15 @@ def reliability(p: np.ndarray, labels: np.ndarray, bins: int = 10) -> dict:
 
 
 def alarm_statistics(p: np.ndarray, labels: np.ndarray, collided: np.ndarray, episode: np.ndarray,
-                     threshold: float = 0.5) -> dict:
+                     threshold: float = 0.5, known: np.ndarray | None = None) -> dict:
     """Per episode: the warning lead time of each collision and the false alarms.
 
     Lead time: the number of steps from the start of the alarm run (consecutive steps with p > threshold) that
     is still on at the colliding step, to the collision (1 = alarm only at the last step; 0 = missed).
     A false alarm is an alarm run with no positive-labelled step in it: no collision followed within the
     horizon while it lasted (a run that starts a step or two before the horizon and goes on into it is a
-    correct, early warning)."""
+    correct, early warning). With `known` (False where a step's label was never computed), a run with no
+    positive step is false only if every step of it is known; the others are counted apart, as undetermined."""
     p = np.asarray(p)
     alarm = p > threshold
     labels = np.asarray(labels, bool)
@@ -152,13 +153,16 @@ def alarm_statistics(p: np.ndarray, labels: np.ndarray, collided: np.ndarray, ep
     episode = np.asarray(episode)
     starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])
     ends = np.r_[starts[1:], len(episode)]
-    lead_times, false_alarms, episodes_with_false_alarm = [], [], 0
+    known = np.ones(len(labels), bool) if known is None else np.asarray(known, bool)
+    lead_times, false_alarms, episodes_with_false_alarm, undetermined = [], [], 0, 0
     for start, end in zip(starts, ends, strict=True):
         a = alarm[start:end]
         rising = np.flatnonzero(a & ~np.r_[False, a[:-1]])
         falling = np.flatnonzero(a & ~np.r_[a[1:], False]) + 1  # one past the last alarm step of each run
-        run_labels = labels[start:end]
-        false = int(sum(not run_labels[r:f].any() for r, f in zip(rising, falling, strict=True)))
+        run_labels, run_known = labels[start:end], known[start:end]
+        unwarranted = [(r, f) for r, f in zip(rising, falling, strict=True) if not run_labels[r:f].any()]
+        false = sum(bool(run_known[r:f].all()) for r, f in unwarranted)
+        undetermined += len(unwarranted) - false
         false_alarms.append(false)
         episodes_with_false_alarm += false > 0
         if collided[end - 1]:
@@ -173,6 +177,7 @@ def alarm_statistics(p: np.ndarray, labels: np.ndarray, collided: np.ndarray, ep
             "lead_time_steps": lead.tolist(),
             "lead_time_median_steps": float(np.median(lead[lead > 0])) if np.any(lead > 0) else None,
             "false_alarms_per_episode": float(np.mean(false_alarms)) if false_alarms else float("nan"),
+            "undetermined_alarms": undetermined,
             "episodes_with_false_alarm_rate": episodes_with_false_alarm / max(len(starts), 1),
             "episodes": len(starts)}
 

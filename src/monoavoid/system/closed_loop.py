@@ -73,6 +73,7 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
     intended_actions: list[int] = []
     flown: list[int] = []
     controllers: list[int] = []
+    activation_counts: list[int] = []
     cf: list[int] = []
     cost = 0
     since_activation = 0  # contingency-flown steps since the activation began
@@ -107,6 +108,7 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
         intended_actions.append(nearest_paper_action(intended))
         flown.append(nearest_paper_action(action))
         controllers.append(int(took_over))
+        activation_counts.append(hybrid.activations)
         cf.append(NOT_LABELLED)
         if not counterfactual:
             return
@@ -134,6 +136,7 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
     collided[-1] = row["outcome"] == "collision"
     return {"features": np.asarray(features, np.float32), "actions": np.asarray(intended_actions, np.int8),
             "flown": np.asarray(flown, np.int8), "controller": np.asarray(controllers, np.int8),
+            "activation": np.asarray(activation_counts, np.int32),
             "collided": collided, "episode": np.full(n, seed, np.int64), "step": np.arange(n, dtype=np.int32),
             "cf": np.asarray(cf, np.int8), "outcome": np.array([row["outcome"]]),
             "cf_env_steps": np.array([cost], np.int64)}

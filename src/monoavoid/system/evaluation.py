@@ -86,8 +86,12 @@ def _read_rows(path: Path, seeds: set[int]) -> dict[int, dict]:
     if not path.exists():
         return rows
     with open(path, newline="") as handle:
-        for row in csv.DictReader(handle):
-            if None in row or any(row.get(f) is None for f in REQUIRED_FIELDS) or row["outcome"] in ("", "error"):
+        reader = csv.DictReader(handle)
+        # Every column the header has must be there (a line cut by a kill lacks its last ones); a header from
+        # before the later-added columns needs only the required ones.
+        expected = [f for f in FIELDS if f in (reader.fieldnames or [])] + REQUIRED_FIELDS
+        for row in reader:
+            if None in row or any(row.get(f) is None for f in expected) or row["outcome"] in ("", "error"):
                 continue
             try:
                 seed = int(row["seed"])
@@ -100,7 +104,7 @@ def _read_rows(path: Path, seeds: set[int]) -> dict[int, dict]:
 
 def _mean_of_known(rows: list[dict], field: str) -> float | None:
     """The mean of a later-added column over the rows that have it (None if none do)."""
-    known = [float(r[field]) for r in rows if str(r.get(field, "")) != ""]
+    known = [float(r[field]) for r in rows if r.get(field) not in (None, "")]
     return float(np.mean(known)) if known else None
 
 
@@ -142,7 +146,8 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
         "definitions": {
             "episode_length": "total 10 Hz steps, over completed episodes",
             "contingency_collision_rate": "collisions among episodes in which the contingency activated at least once",
-            "handback_alarms": "activations that began the step after a hand-back: the hand-back guard firing",
+            "handback_alarms": "activations that began the step after a hand-back: the hand-back guard firing "
+                               "(a released alarm, --handback-cap, is not one)",
             "releases": "times the hand-back cap let the nominal pilot fly unchecked (--handback-cap)",
         },
     }

@@ -5,7 +5,9 @@ Hand-back guard: the step after the option finishes, the predictor is asked abou
 action like on every nominal step, and an alarm starts the option again at once, so the nominal pilot never flies
 an action the predictor alarms on at a hand-back. `handback_cap` bounds it: after that many hand-backs in a row
 that alarmed, the nominal pilot flies the next `release_steps` steps unchecked, so a contingency that keeps
-finishing in front of the same obstacle (A* with no path) cannot hold the drone until the timeout."""
+finishing in front of the same obstacle (A* with no path) cannot hold the drone until the timeout. Capped, a
+predictor that fails (NaN on every step) no longer holds the nominal pilot off for good: the cap trades that
+fail-safe for progress, which is why it is off by default."""
 
 from __future__ import annotations
 
@@ -87,12 +89,13 @@ class HybridPilot:
             p = float(self.predictor.probability(obs, intended))  # asked even when unchecked: its history
             alarm = not (math.isfinite(p) and p <= self.threshold)
             if alarm and self._handed_back:
-                self.log.handback_alarms += 1
                 self._alarms_in_row += 1
                 if self.handback_cap is not None and self._alarms_in_row > self.handback_cap:
                     self.log.releases += 1
                     self._alarms_in_row = 0
                     self._unchecked_steps = self.release_steps
+                else:
+                    self.log.handback_alarms += 1  # the guard restarts the option
             elif not alarm and self._handed_back:
                 self._alarms_in_row = 0
             self._handed_back = False

@@ -51,6 +51,21 @@ def test_a_negative_seed_and_a_json_directory_are_refused(tmp_path, capsys):
     assert "is a directory" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("command", [["plot-episodes", "--system", "straight", "--depth", "true", "--seeds", "0"],
+                                     ["depth-figure"], ["learning-curve", "src/monoavoid/weights/policy.safetensors"]])
+def test_a_figure_path_that_is_not_an_image_is_refused_before_any_work(tmp_path, command, monkeypatch, capsys):
+    import monoavoid.system.evaluation as evaluation
+
+    def fly(*args, **kwargs):
+        raise AssertionError("flew before checking --out")
+
+    monkeypatch.setattr(evaluation, "record_episodes", fly)
+    assert main([*command, "--out", str(tmp_path / "plots")]) == 2
+    err = capsys.readouterr().err
+    assert "a figure file is needed" in err and "plots/figure.png" in err
+    assert not (tmp_path / "plots").exists()
+
+
 @pytest.mark.slow
 def test_a_resume_with_other_settings_is_refused(tmp_path, capsys):
     csv = tmp_path / "rows.csv"

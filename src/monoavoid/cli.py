@@ -90,8 +90,10 @@ def _export_depth(args: argparse.Namespace) -> int:
 
 
 def _depth_figure(args: argparse.Namespace) -> int:
+    from monoavoid.figures import check_figure_path
     from monoavoid.perception.evaluation import depth_figure
 
+    check_figure_path(args.out)
     print(depth_figure(args.out, seed=args.seed, frames=args.frames, weights=args.weights))
     return 0
 
@@ -140,10 +142,12 @@ def _suite_table(args: argparse.Namespace) -> int:
 
 
 def _plot_episodes(args: argparse.Namespace) -> int:
+    from monoavoid.figures import check_figure_path
     from monoavoid.sim.courses import load_course
     from monoavoid.system.evaluation import record_episodes
     from monoavoid.system.plots import plot_controlled_episodes
 
+    check_figure_path(args.out)
     episodes = record_episodes(_system_config(args), args.seeds)
     title = (f"{args.system}" + (f" ({args.expert} expert)" if args.system == "expert-only" else "")
              + f", {args.depth} depth")
@@ -227,6 +231,10 @@ def _eval_collision(args: argparse.Namespace) -> int:
     from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
     from monoavoid.weights_io import atomic_write_text
 
+    if args.figure:
+        from monoavoid.figures import check_figure_path
+
+        check_figure_path(args.figure, "--figure")
     data_dirs = args.data or [f"out/collision_eval_{args.pilot}_{args.seed}"]
     if len(data_dirs) == 1 and not any(Path(data_dirs[0]).glob("shard_*.npz")):
         collect_collision(CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed,
@@ -278,9 +286,11 @@ def _select_policy(args: argparse.Namespace) -> int:
 
 
 def _learning_curve(args: argparse.Namespace) -> int:
+    from monoavoid.figures import check_figure_path
     from monoavoid.policy.learning_curve import plot_learning_curve
     from monoavoid.weights_io import load_tensors
 
+    check_figure_path(args.out)
     runs = {}
     for item in args.weights:
         label, _, path = item.rpartition("=")

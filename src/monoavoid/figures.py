@@ -5,6 +5,18 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
+
+
+def check_figure_path(path: str | Path, flag: str = "--out") -> Path:
+    """`path` if it names an image file matplotlib writes; else a ValueError saying what to pass (checked before a
+    command flies or computes anything, so a typo costs nothing)."""
+    path = Path(path)
+    if path.suffix.lower() not in FIGURE_SUFFIXES:
+        raise ValueError(f"{flag} {path}: a figure file is needed, ending in one of {', '.join(FIGURE_SUFFIXES)} "
+                         f"(e.g. {flag} {path.with_suffix('.png') if path.suffix else path / 'figure.png'})")
+    return path
+
 
 def pyplot() -> Any:
     """matplotlib.pyplot on the Agg backend (no display needed)."""
@@ -18,7 +30,7 @@ def pyplot() -> Any:
 
 def save_figure(fig: Any, path: str | Path, dpi: int = 100) -> Path:
     """Write `fig` to `path` through a temp file and a rename, then close it."""
-    path = Path(path)
+    path = check_figure_path(path, "figure path")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp" + path.suffix)
     fig.savefig(tmp, dpi=dpi)

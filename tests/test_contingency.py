@@ -170,6 +170,45 @@ def test_astar_option_tries_right_left_then_backs_up_and_hands_back():
     assert abs(yaw) < math.radians(3)  # back to the original heading
 
 
+def test_backing_up_opens_the_sight_lines_round_a_car_beside_the_edge():
+    # The drone 0.44 m from the right edge, a car 1.5 m ahead from 0.6 m to 2 m in from that edge: the 45 deg sight
+    # lines allow no path round it at any distance under ~3.3 m, and one once backed up 3 m.
+    def car_ahead(gap_m: float) -> Square:
+        return Square(np.array([[gap_m, -4.4], [gap_m + 4.5, -4.4], [gap_m + 4.5, -3.0], [gap_m, -3.0]]))
+
+    assert plan_path([car_ahead(1.5)], -4.56, 0.0, 5.0, inflate_m=0.75)[0] is None
+    assert plan_path([car_ahead(2.5)], -4.56, 0.0, 5.0, inflate_m=0.75)[0] is None
+    path, _ = plan_path([car_ahead(4.5)], -4.56, 0.0, 5.0, inflate_m=0.75)
+    assert path is not None and not car_ahead(4.5).contains(path, 0.75).any()
+
+
+def test_the_astar_option_with_back_ups_backs_up_at_its_heading_before_turning():
+    from monoavoid.contingency.astar import ATTEMPTS, attempts_with_backups
+
+    assert attempts_with_backups(0) == ATTEMPTS
+    assert attempts_with_backups(2)[:3] == [(0, False), (0, True), (0, True)] and attempts_with_backups(2)[3:] == ATTEMPTS[1:]
+    with pytest.raises(ValueError, match="backups"):
+        AStarPlanner(backups=-1)
+    planner = AStarPlanner(backups=2)
+    wall = depth_map(range(16), distance=3.0)
+    yaw, vx, x = 0.0, 0.0, 0.0
+    planner.start(obs_for(wall))
+    xs, yaws = [], []
+    for _ in range(900):
+        action = planner.act(obs_for(wall, vx=vx, yaw=yaw))
+        yaw += float(action[2]) * 0.1
+        vx = float(action[0]) * 4.0 * math.cos(yaw)
+        x += vx * 0.1
+        xs.append(x)
+        yaws.append(yaw)
+        if planner.finished:
+            break
+    assert planner.finished and [p.status for p in planner.plans] == ["no_path"] * 8
+    first_turn = next(i for i, y in enumerate(yaws) if abs(y) > math.radians(5))
+    assert xs[first_turn] == pytest.approx(-2.0, abs=0.3)  # two metres backed up before the first turn
+    assert min(xs) == pytest.approx(-3.0, abs=0.4)  # and the appendix's own metre after the turns
+
+
 def test_improved_side_choice_takes_the_shorter_way_and_never_crosses_an_obstacle_beside():
     from monoavoid.contingency.expert import nearest_free_side
 

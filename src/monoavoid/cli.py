@@ -364,6 +364,9 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
     parser.add_argument("--astar", choices=list(ASTARS), default="paper",
                         help="A* contingency: Procedures A-D on the current frame (paper) or with the squares of "
                              "earlier frames kept by dead reckoning (improved)")
+    parser.add_argument("--astar-backups", type=int, default=0, metavar="N",
+                        help="A*: when no path is found, back up 1 m and plan again up to N times before the "
+                             "appendix's turns (default 0: the appendix's rules)")
     parser.add_argument("--trigger", choices=list(TRIGGERS), default="learned",
                         help="what starts the contingency: the collision predictor or the geometric corridor stand-in")
     parser.add_argument("--trigger-range", type=float, default=8.0,
@@ -382,6 +385,7 @@ def _system_config(args: argparse.Namespace):
     from monoavoid.system.systems import SystemConfig
 
     return SystemConfig(system=args.system, depth=args.depth, expert=args.expert, astar=args.astar,
+                        astar_backups=args.astar_backups,
                         trigger=args.trigger,
                         trigger_range_m=args.trigger_range, threshold=args.threshold, depth_weights=args.depth_weights,
                         policy_weights=args.policy_weights, collision_weights=args.collision_weights,

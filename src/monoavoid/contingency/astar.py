@@ -201,6 +201,14 @@ class Stage(enum.Enum):
 ATTEMPTS = [(0, False), (-30, False), (30, False), (0, True), (-30, False), (30, False)]
 
 
+def attempts_with_backups(backups: int) -> list[tuple[int, bool]]:
+    """The appendix's attempts with `backups` more 1 m back-ups at the original heading first, each followed by a
+    plan. Why: Procedure D's 45 deg sight lines let a path move sideways at most as far as it goes forward, so a
+    drone stopped 1-2 m short of a car that fills the view beside a track edge has no path at any heading; each
+    metre backed up opens the cone by a metre each side."""
+    return [ATTEMPTS[0], *[(0, True)] * backups, *ATTEMPTS[1:]]
+
+
 CLEARANCE_M = 0.5
 """Grid cells within the drone's radius plus this of a square (or of a track edge) are blocked. Procedure C's
 squares are only as deep as the visible block is wide and often cover only the corner of a car that a few depth
@@ -260,7 +268,7 @@ class AStarPlanner:
     on. It reads every frame of the episode (`observe`, which the hybrid calls on the nominal pilot's steps too)."""
 
     def __init__(self, config: EnvConfig | None = None, depth_key: str = "depth", inflate_m: float | None = None,
-                 speed_mps: float = 1.5, yaw_rate_rps: float = 0.6, memory: bool = False) -> None:
+                 speed_mps: float = 1.5, yaw_rate_rps: float = 0.6, memory: bool = False, backups: int = 0) -> None:
         self.config = config or EnvConfig()
         self.depth_key = depth_key
         self.geometry = CameraGeometry.from_config(self.config)
@@ -273,6 +281,9 @@ class AStarPlanner:
         self.all_plans: list[Plan] = []  # every plan since construction, for plots
         self.activations = 0
         self.memory = memory
+        if backups < 0:
+            raise ValueError(f"backups must be >= 0, got {backups}")
+        self.attempts = attempts_with_backups(backups)
         self.square_memory = SquareMemory(self.config, depth_key, self.geometry)  # read only with memory
 
     @property
@@ -345,11 +356,11 @@ class AStarPlanner:
             self.stage = Stage.FORWARD
         else:
             self.attempt += 1
-            if self.attempt >= len(ATTEMPTS):
+            if self.attempt >= len(self.attempts):
                 self.target_yaw = self.home_yaw
                 self.stage = Stage.RESTORE
                 return
-            offset_deg, back_up = ATTEMPTS[self.attempt]
+            offset_deg, back_up = self.attempts[self.attempt]
             self.target_yaw = self.home_yaw + math.radians(offset_deg)
             self.pending_backup = back_up  # backing up happens at the original heading, after turning back
             self.stage = Stage.ROTATE

@@ -43,6 +43,9 @@ class SystemConfig:
     astar: str = "paper"
     """"paper" (Procedures A-D on the current frame) or "improved" (squares of earlier frames kept by dead
     reckoning, so a car beside the drone stays on the map)."""
+    astar_backups: int = 0
+    """A* only: 1 m back-ups tried at the original heading before the appendix's turns when no path is found
+    (`contingency.astar.attempts_with_backups`; 0: the appendix's rules)."""
     trigger: str = "learned"
     """"learned": the collision predictor (trained on the nominal pilot's flights: RL or straight line);
     "corridor": the geometric stand-in (obstacle in the drone's corridor nearer than `trigger_range_m`)."""
@@ -76,6 +79,8 @@ class SystemConfig:
             raise ValueError(f"threshold must lie in [0, 1], got {self.threshold}")
         if not self.trigger_range_m > 0:
             raise ValueError(f"trigger_range_m must be > 0 m, got {self.trigger_range_m}")
+        if self.astar_backups < 0:
+            raise ValueError(f"astar_backups must be >= 0, got {self.astar_backups}")
         if self.handback_cap is not None and self.handback_cap < 1:
             raise ValueError(f"handback_cap must be >= 1 (or None: uncapped), got {self.handback_cap}")
 
@@ -120,7 +125,7 @@ def _pilot(config: SystemConfig, env_config: EnvConfig) -> Pilot:
     if config.system in ("expert-only", "hybrid-expert"):
         contingency: Any = make_expert(config.expert, env_config, key)
     else:
-        contingency = AStarPlanner(env_config, key, memory=config.astar == "improved")
+        contingency = AStarPlanner(env_config, key, memory=config.astar == "improved", backups=config.astar_backups)
     return HybridPilot(nominal, _trigger(config, env_config, key), contingency, config.threshold,
                        handback_cap=config.handback_cap)
 

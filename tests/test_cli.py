@@ -55,8 +55,9 @@ def test_evaluate_writes_contract_fields_and_resumes(tmp_path, capsys):
     summary = json.loads(out.read_text())
     for field in ("episodes", "completion_rate", "collision_rate", "contingency_collision_rate", "out_of_bounds_rate",
                   "timeout_rate", "episode_length_mean", "episode_length_se", "contingency_activation_rate",
-                  "activations_per_episode"):
+                  "activations_per_episode", "handback_alarms_per_episode", "releases_per_episode"):
         assert field in summary
+    assert summary["handback_alarms_per_episode"] == 0.0  # the straight pilot never hands over
     assert summary["episodes"] == 2
     rows = (tmp_path / "straight.csv").read_text().splitlines()
     assert len(rows) == 3

@@ -112,8 +112,15 @@ def test_the_hand_back_cap_lets_the_nominal_pilot_fly_unchecked_after_n_alarms_i
 
 
 def test_the_hand_back_cap_is_checked():
+    from monoavoid.system.systems import SystemConfig
+
     with pytest.raises(ValueError, match="handback_cap"):
         HybridPilot(Nominal(), ScriptedPredictor([]), TwoStepContingency(), handback_cap=0)
+    with pytest.raises(ValueError, match="rl never hands back"):
+        SystemConfig(system="rl", handback_cap=2)
+    with pytest.raises(ValueError, match="hybrid-expert flies no A"):
+        SystemConfig(system="hybrid-expert", astar_backups=3)
+    assert SystemConfig(system="hybrid-astar", astar_backups=3, handback_cap=2).astar_backups == 3
 
 
 def test_every_table_6_system_builds_from_the_shipped_weights():

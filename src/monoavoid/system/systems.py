@@ -81,8 +81,14 @@ class SystemConfig:
             raise ValueError(f"trigger_range_m must be > 0 m, got {self.trigger_range_m}")
         if self.astar_backups < 0:
             raise ValueError(f"astar_backups must be >= 0, got {self.astar_backups}")
+        if self.astar_backups and self.system not in ("hybrid-astar", "astar-only"):
+            raise ValueError(f"astar_backups (--astar-backups) is for the A* systems (hybrid-astar, astar-only); "
+                             f"{self.system} flies no A*")
         if self.handback_cap is not None and self.handback_cap < 1:
             raise ValueError(f"handback_cap must be >= 1 (or None: uncapped), got {self.handback_cap}")
+        if self.handback_cap is not None and self.system in ("straight", "dodge", "rl"):
+            raise ValueError(f"handback_cap (--handback-cap) is for the systems that hand over (hybrid-expert, "
+                             f"hybrid-astar, expert-only, astar-only); {self.system} never hands back")
 
     @property
     def nominal(self) -> str:

@@ -5,15 +5,21 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-FIGURE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
+
+def figure_suffixes() -> tuple[str, ...]:
+    """The file endings matplotlib can write here (.png, .pdf, .svg, .jpg, ...)."""
+    from matplotlib.figure import Figure
+
+    return tuple(sorted(f".{ext}" for ext in Figure().canvas.get_supported_filetypes()))
 
 
 def check_figure_path(path: str | Path, flag: str = "--out") -> Path:
     """`path` if it names an image file matplotlib writes; else a ValueError saying what to pass (checked before a
     command flies or computes anything, so a typo costs nothing)."""
     path = Path(path)
-    if path.suffix.lower() not in FIGURE_SUFFIXES:
-        raise ValueError(f"{flag} {path}: a figure file is needed, ending in one of {', '.join(FIGURE_SUFFIXES)} "
+    suffixes = figure_suffixes()
+    if path.suffix.lower() not in suffixes:
+        raise ValueError(f"{flag} {path}: a figure file is needed, ending in one of {', '.join(suffixes)} "
                          f"(e.g. {flag} {path.with_suffix('.png') if path.suffix else path / 'figure.png'})")
     return path
 

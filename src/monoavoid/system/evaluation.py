@@ -30,7 +30,8 @@ log = logging.getLogger(__name__)
 REQUIRED_FIELDS = ["seed", "outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m",
                    "collision_with", "collided_after_contingency", "wall_s", "error"]
 # Added later: a CSV written before them still resumes (its rows read them as empty).
-FIELDS = [*REQUIRED_FIELDS, "handback_alarms", "releases"]
+LATER_FIELDS = ["handback_alarms", "releases"]
+FIELDS = REQUIRED_FIELDS + LATER_FIELDS
 
 
 @dataclass(frozen=True)
@@ -89,7 +90,7 @@ def _read_rows(path: Path, seeds: set[int]) -> dict[int, dict]:
         reader = csv.DictReader(handle)
         # Every column the header has must be there (a line cut by a kill lacks its last ones); a header from
         # before the later-added columns needs only the required ones.
-        expected = [f for f in FIELDS if f in (reader.fieldnames or [])] + REQUIRED_FIELDS
+        expected = REQUIRED_FIELDS + [f for f in LATER_FIELDS if f in (reader.fieldnames or [])]
         for row in reader:
             if None in row or any(row.get(f) is None for f in expected) or row["outcome"] in ("", "error"):
                 continue

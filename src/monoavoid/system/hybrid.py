@@ -57,13 +57,7 @@ class HybridPilot:
         self.max_contingency_steps = max_contingency_steps
         self.handback_cap = handback_cap
         self.release_steps = release_steps
-        self.log = StepLog()
-        self.in_contingency = False
-        self.controller = "nominal"
-        self._contingency_steps = 0
-        self._handed_back = False  # the option finished on the last step
-        self._alarms_in_row = 0  # hand-backs in a row that alarmed
-        self._unchecked_steps = 0  # nominal steps still to fly without asking the predictor (after a release)
+        self._start_episode()
 
     @property
     def activations(self) -> int:
@@ -75,13 +69,17 @@ class HybridPilot:
         for part in (self.contingency, self.predictor):
             if hasattr(part, "reset"):
                 part.reset()  # parts that keep state across steps start each episode afresh
+        self._start_episode()
+
+    def _start_episode(self) -> None:
+        """The switch's own per-episode state, as at construction."""
         self.log = StepLog()
         self.in_contingency = False
         self.controller = "nominal"
         self._contingency_steps = 0
-        self._handed_back = False
-        self._alarms_in_row = 0
-        self._unchecked_steps = 0
+        self._handed_back = False  # the option finished on the last step
+        self._alarms_in_row = 0  # hand-backs in a row that alarmed
+        self._unchecked_steps = 0  # nominal steps still to fly without asking the predictor (after a release)
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         if not self.in_contingency:

@@ -80,3 +80,21 @@ def test_learning_curve_reads_a_run_folder_and_draws_the_validation(tmp_path):
     out = tmp_path / "curve.png"
     assert main(["learning-curve", f"seed 0={run}", "--selection", str(selection), "--out", str(out)]) == 0
     assert out.stat().st_size > 10_000
+
+
+def test_the_ship_rule_needs_the_test_protocol_and_beats_the_shipped_policy():
+    from monoavoid.system.select_policy import SHIPPED_TEST_COLLISION, SHIPPED_TEST_COMPLETION, ship_verdict
+
+    def summary(completion, collision, **changes):
+        base = {"system": "rl", "course": "paper", "episodes": 1000, "seed": 10000,
+                "system_config": {"depth": "estimated"}, "completion_rate": completion, "collision_rate": collision}
+        return base | changes
+
+    assert ship_verdict(summary(0.90, 0.05))[0]
+    assert not ship_verdict(summary(SHIPPED_TEST_COMPLETION, 0.05))[0]          # not above: a tie does not ship
+    assert ship_verdict(summary(0.90, SHIPPED_TEST_COLLISION))[0]               # at most the shipped collision
+    assert not ship_verdict(summary(0.90, SHIPPED_TEST_COLLISION + 0.001))[0]
+    for changes in ({"episodes": 999}, {"seed": 5_500_000}, {"course": "mix"},
+                    {"system_config": {"depth": "true"}}, {"system": "hybrid-expert"}):
+        ships, why = ship_verdict(summary(0.99, 0.0, **changes))
+        assert not ships and "not the test protocol" in why

@@ -262,8 +262,12 @@ def _eval_collision(args: argparse.Namespace) -> int:
 
 def _export_policy(args: argparse.Namespace) -> int:
     from monoavoid.policy.training import export_policy, export_snapshot
+    from monoavoid.system.select_policy import ship_verdict
 
     evaluation = json.loads(Path(args.eval_json).read_text()) if args.eval_json else None
+    if evaluation is not None:
+        # the written rule, said aloud; exporting elsewhere than the shipped place stays the user's choice
+        print("ship rule (docs/policy.md, Selection): " + ship_verdict(evaluation)[1])
     if args.snapshot:
         selection = json.loads(Path(args.selection).read_text()) if args.selection else None
         print(export_snapshot(args.snapshot, args.dest, selection, evaluation))

@@ -28,6 +28,28 @@ SELECTION_RULE = """Written before any test course is flown (docs/policy.md, "Se
    rate, then the shorter mean completed length."""
 
 
+# The shipped policy on the 1000 Table 3 test courses (README, Table 6's `rl` column).
+SHIPPED_TEST_COMPLETION = 0.846
+SHIPPED_TEST_COLLISION = 0.134
+SHIP_RULE = f"""Written before the test courses are flown (docs/policy.md, "Selection"): the chosen policy replaces
+`policy.safetensors` only if, on the 1000 Table 3 test courses (course seeds 10000+, estimated depth), its
+completion rate is above the shipped policy's {SHIPPED_TEST_COMPLETION:.1%} and its collision rate is at most
+{SHIPPED_TEST_COLLISION:.1%}."""
+
+
+def ship_verdict(test_summary: dict) -> tuple[bool, str]:
+    """Apply SHIP_RULE to an `evaluate` summary JSON of the chosen policy on the test courses."""
+    protocol = (test_summary.get("system"), test_summary.get("course"), test_summary.get("episodes"),
+                test_summary.get("seed"), test_summary.get("system_config", {}).get("depth"))
+    if protocol != ("rl", "paper", 1000, 10000, "estimated"):
+        return False, ("not the test protocol: system, course, episodes, first seed, depth = "
+                       f"{protocol}, needs ('rl', 'paper', 1000, 10000, 'estimated')")
+    completion, collision = test_summary["completion_rate"], test_summary["collision_rate"]
+    ships = completion > SHIPPED_TEST_COMPLETION and collision <= SHIPPED_TEST_COLLISION
+    return ships, (f"completion {completion:.1%} (shipped {SHIPPED_TEST_COMPLETION:.1%}), collision {collision:.1%} "
+                   f"(at most {SHIPPED_TEST_COLLISION:.1%}): {'ships' if ships else 'does not ship'}")
+
+
 @dataclass(frozen=True)
 class SelectPolicyConfig:
     runs: tuple[str, ...]

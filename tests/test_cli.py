@@ -150,3 +150,27 @@ def test_an_evaluation_csv_from_before_the_hand_back_columns_still_resumes(tmp_p
     assert _mean_of_known(list(rows.values()), "handback_alarms") is None  # unknown, not zero
     assert _mean_of_known([{"handback_alarms": "2"}, {"handback_alarms": ""}, {"handback_alarms": "0"}],
                           "handback_alarms") == 1.0
+
+
+def test_a_resume_refuses_rows_flown_by_a_weights_file_since_retrained_in_place(tmp_path):
+    import shutil
+
+    from monoavoid.registry import weights_path
+    from monoavoid.system.evaluation import EvaluateConfig, _check_settings
+    from monoavoid.system.systems import SystemConfig
+
+    policy = tmp_path / "policy.safetensors"
+    shutil.copy(weights_path("policy"), policy)
+    config = EvaluateConfig(system=SystemConfig(system="rl", policy_weights=str(policy)), episodes=2)
+    csv_path = tmp_path / "rl.csv"
+    _check_settings(csv_path, config, resuming=False)
+    _check_settings(csv_path, config, resuming=True)  # the same file: resumes
+    settings = json.loads((tmp_path / "rl.csv.settings.json").read_text())
+    assert set(settings["weights_sha256"]) == {"depth", "policy"}
+    with open(policy, "ab") as handle:  # retrained at the same path: same name, other bytes
+        handle.write(b"\0")
+    with pytest.raises(ValueError, match="other policy weights"):
+        _check_settings(csv_path, config, resuming=True)
+    del settings["weights_sha256"]  # settings written before digests were kept: nothing to compare, resumes
+    (tmp_path / "rl.csv.settings.json").write_text(json.dumps(settings))
+    _check_settings(csv_path, config, resuming=True)

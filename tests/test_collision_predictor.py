@@ -17,6 +17,7 @@ from monoavoid.safety.metrics import (
 )
 from monoavoid.safety.network import CollisionNet
 from monoavoid.sim.actions import PaperAction, nearest_paper_action, paper_action_to_velocity, velocity_action
+from monoavoid.weights_io import load_tensors
 from tests.synthetic import synthetic_collision_shards
 
 
@@ -159,6 +160,12 @@ def test_training_learns_a_separable_signal_and_resumes(tmp_path):
     assert first["batches"] == 150
     summary = train_collision(config)  # resumes from batch 150
     assert summary["batches"] == 300 and [h["batches"] for h in summary["history"]] == [150, 300]
+    # ... to the very network an uninterrupted run trains (the batch sampler's state is checkpointed)
+    straight = train_collision(TrainCollisionConfig(**{**config.__dict__, "out_dir": str(tmp_path / "straight")}))
+    assert straight["history"] == summary["history"]
+    resumed, _ = load_tensors(tmp_path / "run" / "checkpoint.safetensors", "train")
+    uninterrupted, _ = load_tensors(tmp_path / "straight" / "checkpoint.safetensors", "train")
+    assert all(torch.equal(resumed[k], uninterrupted[k]) for k in uninterrupted if k.startswith("net."))
     figures, _ = evaluate_collision(load_net(tmp_path / "run" / "best.safetensors"), data, batches=200)
     assert figures["recall"] > 0.9 and figures["natural"]["auroc"] > 0.95
 
@@ -207,6 +214,24 @@ def test_folders_loaded_together_keep_their_episodes_apart(tmp_path):
     both = load_collision_data(tmp_path / "a", tmp_path / "b")
     assert both.episodes == 20
     assert both.labels.sum() == load_collision_data(tmp_path / "a").labels.sum() * 2
+
+
+
+def test_no_frame_of_a_validation_course_trains_whichever_folder_flew_it(tmp_path):
+    from monoavoid.safety.data import SOURCE_SHIFT, load_collision_data
+    from monoavoid.safety.training import TrainCollisionConfig, _split
+
+    synthetic_collision_shards(tmp_path / "a", episodes=20)
+    synthetic_collision_shards(tmp_path / "b", episodes=20, seed=1)  # the same course seeds, flown again
+    synthetic_collision_shards(tmp_path / "c", episodes=20, seed=2)  # and again, as --train-only
+    config = TrainCollisionConfig(data=(str(tmp_path / "a"), str(tmp_path / "b")), train_only=(str(tmp_path / "c"),),
+                                  out_dir=str(tmp_path / "run"), val_fraction=0.25)
+    data = load_collision_data(*config.data, *config.train_only)
+    train, val, sizes = _split(config, data)
+    course = (1 << SOURCE_SHIFT) - 1
+    assert val.episodes >= 1 and not set((train.episode & course).tolist()) & set((val.episode & course).tolist())
+    assert sizes["frames_sharing_a_validation_course"] > 0
+    assert sizes["train_frames"] + sizes["val_frames"] + sizes["frames_sharing_a_validation_course"] == sizes["frames"]
 
 
 def test_ensemble_probability_is_the_members_mean():
@@ -319,3 +344,31 @@ def test_failure_labels_also_warn_of_leaving_the_track(tmp_path):
     assert per_episode == [(10, 10), (0, 10), (0, 0)]  # the last 10 steps before the crash / the exit
     with pytest.raises(ValueError, match="labels must be one of collision, failure"):
         load_collision_data(folder, labels="oob")
+
+
+def test_a_collection_shrunk_below_its_shards_is_refused(tmp_path):
+    from monoavoid.system.collect_collision import _refuse_extra_shards
+
+    synthetic_collision_shards(tmp_path, episodes=40)  # shards of 10 episodes: shard_00000..shard_00003
+    shards = sorted(p.name for p in tmp_path.glob("shard_*.npz"))
+    _refuse_extra_shards(tmp_path, len(shards), 40)
+    with pytest.raises(ValueError, match="past --episodes 20"):
+        _refuse_extra_shards(tmp_path, 2, 20)
+
+
+def test_a_collection_resume_refuses_a_policy_retrained_in_place(tmp_path):
+    import shutil
+
+    from monoavoid.registry import weights_path
+    from monoavoid.system.collect_collision import CollectCollisionConfig, _check_manifest
+
+    policy = tmp_path / "policy.safetensors"
+    shutil.copy(weights_path("policy"), policy)
+    config = CollectCollisionConfig(pilot="rl", depth="true", policy_weights=str(policy), out_dir=str(tmp_path / "d"))
+    (tmp_path / "d").mkdir()
+    _check_manifest(tmp_path / "d", config)
+    _check_manifest(tmp_path / "d", config)  # unchanged: resumes
+    with open(policy, "ab") as handle:
+        handle.write(b"\0")
+    with pytest.raises(ValueError, match="other policy weights"):
+        _check_manifest(tmp_path / "d", config)

@@ -27,6 +27,29 @@ def atomic_write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def file_digest(path: str | Path) -> str:
+    """sha256 of a file's bytes: what a resume compares, since a weights file retrained at the same path keeps
+    its name but not what it computes."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def weights_digests(paths: dict[str, str | None]) -> dict[str, str]:
+    """{role: sha256} of the weights files named (None: that role reads no weights)."""
+    return {role: file_digest(path) for role, path in paths.items() if path is not None}
+
+
+def changed_digests(saved: dict[str, str] | None, current: dict[str, str]) -> list[str]:
+    """The roles whose weights file changed content since `saved` was written (records from before digests
+    were kept have none: nothing to compare)."""
+    return sorted(role for role, digest in (saved or {}).items() if role in current and current[role] != digest)
+
+
 def changed_settings(saved: dict[str, Any], current: dict[str, Any], may_change: tuple[str, ...] = (),
                      defaults: dict[str, Any] | None = None) -> list[str]:
     """The settings a resumed run would change: keys of both configs, other than `may_change`, whose values differ

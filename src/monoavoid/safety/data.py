@@ -104,7 +104,11 @@ def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS, labels:
                 parts["episode"][-1] = parts["episode"][-1] + (source << SOURCE_SHIFT)
                 episode = parts["episode"][-1]
                 starts = np.flatnonzero(np.r_[True, np.diff(episode) != 0])
-                for seed, outcome in zip(episode[starts], shard["outcome"], strict=False):
+                if len(starts) != len(shard["outcome"]):
+                    raise ValueError(f"collision shard {file} holds the frames of {len(starts)} episodes but "
+                                     f"{len(shard['outcome'])} outcomes; re-collect it (delete it and rerun the "
+                                     f"`monoavoid collect-collision ... --out {folder}` that made it)")
+                for seed, outcome in zip(episode[starts], shard["outcome"], strict=True):
                     outcomes[int(seed)] = str(outcome)
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
     events = arrays["collided"].astype(bool)

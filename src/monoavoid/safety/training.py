@@ -141,11 +141,15 @@ Split = tuple[CollisionData, CollisionData, dict]
 
 
 def _split(config: TrainCollisionConfig, data: CollisionData) -> Split:
-    """Training and validation frames (validation: whole episodes of `data`, never of `train_only`) and sizes."""
+    """Training and validation frames (validation: whole episodes of `data`, never of `train_only`) and sizes.
+    No frame of a validation course trains, whichever folder flew it (folders may share course seeds)."""
     own = data.episode < (len(config.data) << SOURCE_SHIFT)  # episodes of `data`, not of `train_only`
     _, val_mask = split_by_episode(data.subset(own), config.val_fraction, config.seed)
     val = data.subset(own).subset(val_mask)
-    train = data.subset(~np.isin(data.episode, val.episode))
+    course = data.episode & ((1 << SOURCE_SHIFT) - 1)  # the course seed, without the folder's index
+    on_val_course = np.isin(course, np.unique(val.episode & ((1 << SOURCE_SHIFT) - 1)))
+    train = data.subset(~on_val_course)
+    shared = int((on_val_course & ~np.isin(data.episode, val.episode) & data.known).sum())
     train_pos, val_pos = int((train.labels & train.known).sum()), int((val.labels & val.known).sum())
     if not train_pos or not val_pos:
         raise ValueError(f"{', '.join(config.data)}: {train_pos} positive training frames and "
@@ -155,7 +159,7 @@ def _split(config: TrainCollisionConfig, data: CollisionData) -> Split:
     sizes = {"frames": int(data.known.sum()), "positive_frames": int((data.labels & data.known).sum()),
              "episodes": data.episodes, "train_frames": int(train.known.sum()), "train_positive_frames": train_pos,
              "val_frames": int(val.known.sum()), "val_positive_frames": val_pos, "val_episodes": val.episodes,
-             "unlabelled_frames": int((~data.known).sum())}
+             "unlabelled_frames": int((~data.known).sum()), "frames_sharing_a_validation_course": shared}
     return train, val, sizes
 
 
@@ -243,6 +247,8 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
         state.setdefault("best_score", state.pop("best_ap", -1.0))  # checkpoints from before select_by
         log.info("resumed at batch %d", state["batches"])
     rng = np.random.default_rng([seed, state["batches"]])
+    if "sampler_state" in state:  # the batch sampler where the checkpoint left it: a resume is bit-identical
+        rng.bit_generator.state = state["sampler_state"]
     n_pos = max(1, round(config.batch_size * config.positive_fraction))
     n_neg = config.batch_size - n_pos
     features, actions = torch.from_numpy(network_inputs(net, train)), torch.from_numpy(train.actions)
@@ -282,6 +288,7 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
                     "validation": entry,
                     "git_revision": git_revision()})
             opt_tensors, opt_meta = optimizer_tensors(optimizer)
+            state["sampler_state"] = rng.bit_generator.state
             averaged = {f"ema.{k}": v for k, v in kept.state_dict().items()} if config.ema else {}
             save_tensors(checkpoint,
                          {**{f"net.{k}": v for k, v in net.state_dict().items()}, **averaged, **opt_tensors},

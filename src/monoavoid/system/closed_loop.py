@@ -89,8 +89,10 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
         else:
             here = base.snapshot()
             base.restore(snapshot)
-            failed, steps = counterfactual_failure(env, nominal, intended, horizon)
-            base.restore(here)
+            try:
+                failed, steps = counterfactual_failure(env, nominal, intended, horizon)
+            finally:  # an error in the flight must not leave the episode in the counterfactual's past
+                base.restore(here)
         cost += steps
         return failed, steps
 

@@ -28,6 +28,7 @@ from monoavoid.sim.wrappers import depth_key
 from monoavoid.system.closed_loop import fly_hybrid_and_record
 from monoavoid.system.systems import DEPTHS, SystemConfig, make_system
 from monoavoid.system.workers import check_backend, run_tasks
+from monoavoid.weights_io import changed_digests, weights_digests
 
 log = logging.getLogger(__name__)
 MANIFEST = "manifest.json"
@@ -164,9 +165,16 @@ def _resolved(config: CollectCollisionConfig) -> dict:
 
 def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
     path = out / MANIFEST
-    wanted: dict[str, Any] = {"version": FORMAT_VERSION, "config": _resolved(config)}
+    resolved = _resolved(config)
+    digests = weights_digests({role: resolved[f"{role}_weights"] for role in ("policy", "depth", "collision")})
+    wanted: dict[str, Any] = {"version": FORMAT_VERSION, "config": resolved, "weights_sha256": digests}
     if path.exists():
         previous = json.loads(path.read_text())
+        retrained = changed_digests(previous.get("weights_sha256"), digests)
+        if retrained:
+            raise ValueError(f"{out} was collected with other {', '.join(retrained)} weights: the file(s) "
+                             f"{', '.join(str(resolved[f'{r}_weights']) for r in retrained)} changed content "
+                             "since (retrained at the same path); collect into a new folder")
         previous.setdefault("config", {}).setdefault("course", "paper")  # older folders flew the paper's course
         for key, before in (("hybrid", None), ("collision_weights", None), ("counterfactual", False),
                             ("label_every", 1)):
@@ -182,12 +190,22 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
     os.replace(tmp, path)
 
 
+def _refuse_extra_shards(out: Path, shards: int, episodes: int) -> None:
+    """A folder is read whole (`load_collision_data` reads every shard), so shards past `episodes` (left by an
+    earlier, longer collection) would be trained on unseen: refuse rather than mix them in."""
+    extra = sorted(p.name for p in out.glob("shard_*.npz") if int(p.stem.split("_")[1]) >= shards)
+    if extra:
+        raise ValueError(f"{out} holds {len(extra)} shard(s) past --episodes {episodes} ({extra[0]}...): it was "
+                         f"collected with more episodes; resume with at least as many, or collect into a new folder")
+
+
 def collect_collision(config: CollectCollisionConfig, progress: Callable[[int, int], None] | None = None) -> dict:
     """Collect (or resume) all shards; returns {"episodes", "frames", "positive_frames", "collisions"}."""
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     _check_manifest(out, config)
     shards = -(-config.episodes // config.episodes_per_shard)
+    _refuse_extra_shards(out, shards, config.episodes)
     # A shard counts as done only if it holds every episode it should: a collection grown from --episodes 15 to
     # 20 re-flies the short last shard (whose episodes are the same course seeds, so the data are a fresh run's).
     todo = [i for i in range(shards) if not shard_ok(out / shard_name(i), _episodes_in(config, i))]

@@ -24,7 +24,7 @@ from monoavoid.sim.courses import load_course
 from monoavoid.sim.rollout import rollout
 from monoavoid.system.systems import SystemConfig, make_system
 from monoavoid.system.workers import check_backend, run_tasks
-from monoavoid.weights_io import atomic_write_text, git_revision
+from monoavoid.weights_io import atomic_write_text, changed_digests, git_revision, weights_digests
 
 log = logging.getLogger(__name__)
 REQUIRED_FIELDS = ["seed", "outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m",
@@ -183,7 +183,9 @@ def resolved_settings(config: EvaluateConfig) -> dict:
     system["collision_weights"] = (str(weights_path(config.system.collision_weights
                                                     or DEFAULT_PREDICTOR[config.system.nominal]).resolve())
                                    if learned else None)
-    return {"system": system, "seed": config.seed, "course": load_course(config.system.course).to_dict()}
+    digests = weights_digests({role: system[f"{role}_weights"] for role in ("depth", "policy", "collision")})
+    return {"system": system, "seed": config.seed, "course": load_course(config.system.course).to_dict(),
+            "weights_sha256": digests}
 
 
 def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> None:
@@ -200,6 +202,11 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
         changed = [f"system.{k}" for k in sorted(wanted["system"])
                    if saved["system"].get(k, defaults.get(k)) != wanted["system"][k]]
         changed += [key for key in ("seed", "course") if saved.get(key) != json.loads(json.dumps(wanted[key]))]
+        retrained = changed_digests(saved.get("weights_sha256"), wanted["weights_sha256"])
+        if retrained:
+            raise ValueError(f"{csv_path} was flown with other {', '.join(retrained)} weights: the file(s) "
+                             f"{', '.join(str(wanted['system'][f'{r}_weights']) for r in retrained)} changed "
+                             "content since (retrained at the same path); evaluate into a new --csv")
         if changed:
             raise ValueError(f"{csv_path} was flown with other settings ({', '.join(changed)}: "
                              f"{', '.join(f'{_saved_value(saved, k)!r}' for k in changed)}); resume with the same "

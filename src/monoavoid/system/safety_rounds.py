@@ -9,6 +9,10 @@ courses (seeds 7,000,000+: never Table 6's 10,000+, never a training seed) and t
 written down before any test course is flown (`CHOICE_RULE`), never by open-loop F1. Every step resumes from what
 it wrote (the collector's shards, the trainer's checkpoints, the evaluation's CSV); `OUT/rounds.json` holds the
 figures of every round and the choice.
+
+The hybrid that collects and validates is the system at its defaults (its default expert or A*, the default
+threshold, no hand-back cap): a predictor for a hybrid flown otherwise needs rounds flown that way, which this
+command does not offer yet.
 """
 
 from __future__ import annotations
@@ -56,7 +60,10 @@ class SafetyRoundsConfig:
     ema: float = 0.0
     out_dir: str = "runs/safety"
     seed: int = TRAINING_SEED
+    """First course seed of round 1's flights (a course seed: the trainer's split and initialisation seed is
+    TrainCollisionConfig.seed, left at 0)."""
     val_seed: int = VALIDATION_SEED
+    """First closed-loop validation course seed."""
     workers: int = 2
     backend: str = "local"
     address: str | None = None

@@ -134,3 +134,23 @@ def test_every_table_6_system_builds_from_the_shipped_weights():
         assert pilot.predictor.sidecar is not None
     with pytest.raises(ValueError, match="trigger"):
         SystemConfig(system="hybrid-expert", trigger="psychic")
+
+
+def test_a_policy_flies_on_the_depth_cnn_it_was_trained_on_unless_told_otherwise(tmp_path):
+    import json
+    import shutil
+
+    from monoavoid.registry import weights_path
+    from monoavoid.system.systems import SystemConfig, depth_weights_for
+
+    policy = tmp_path / "family.safetensors"
+    shutil.copy(weights_path("policy"), policy)
+    sidecar = json.loads(weights_path("policy").with_suffix(".json").read_text())
+    sidecar["config"]["depth_weights"] = "depth_mix"
+    policy.with_suffix(".json").write_text(json.dumps(sidecar))
+    for system in ("rl", "hybrid-expert", "hybrid-astar"):
+        assert depth_weights_for(SystemConfig(system=system, policy_weights=str(policy))) == "depth_mix"
+        assert depth_weights_for(SystemConfig(system=system)) == "depth"  # the shipped policy: trained on "depth"
+    assert depth_weights_for(SystemConfig(system="rl", policy_weights=str(policy), depth_weights="depth")) == "depth"
+    assert depth_weights_for(SystemConfig(system="rl", policy_weights=str(policy), depth="true")) is None
+    assert depth_weights_for(SystemConfig(system="expert-only")) == "depth"  # no policy: the registry's default

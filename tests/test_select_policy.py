@@ -80,6 +80,17 @@ def test_learning_curve_reads_a_run_folder_and_draws_the_validation(tmp_path):
     out = tmp_path / "curve.png"
     assert main(["learning-curve", f"seed 0={run}", "--selection", str(selection), "--out", str(out)]) == 0
     assert out.stat().st_size > 10_000
+    save_tensors(run / "checkpoint.safetensors", {"x": torch.zeros(1)},  # a run that names its curriculum
+                 {"config": {"penalty_schedule": "20:1500,30:1500"},
+                  "state": {"evaluations": evaluations, "env_steps": 2000, "wall_s": 1.0}})
+    assert main(["learning-curve", f"seed 0={run}", "--selection", str(selection), "--out", str(out)]) == 0
+
+
+def test_stages_begin_where_the_schedule_says_not_at_the_last_evaluation_before():
+    from monoavoid.policy.learning_curve import stage_starts
+
+    assert stage_starts("20:200000,30:200000,40:200000") == [(200000, 30.0), (400000, 40.0)]
+    assert stage_starts("20:80000") == []
 
 
 def test_the_ship_rule_needs_the_test_protocol_and_beats_the_shipped_policy():

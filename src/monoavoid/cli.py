@@ -291,21 +291,28 @@ def _select_policy(args: argparse.Namespace) -> int:
 
 def _learning_curve(args: argparse.Namespace) -> int:
     from monoavoid.figures import check_figure_path
-    from monoavoid.policy.learning_curve import plot_learning_curve
+    from monoavoid.policy.learning_curve import plot_learning_curve, stage_starts
     from monoavoid.weights_io import load_tensors
 
     check_figure_path(args.out)
-    runs = {}
+    runs, stages, folders = {}, {}, {}
     for item in args.weights:
         label, _, path = item.rpartition("=")
         if Path(path).is_dir():  # a train-policy --out folder, finished or still running
             _, meta = load_tensors(Path(path) / "checkpoint.safetensors", f"monoavoid train-policy --out {path}")
-            runs[label or Path(path).name] = meta["state"]["evaluations"]
+            label = label or Path(path).name
+            runs[label] = meta["state"]["evaluations"]
+            schedule = meta.get("config", {}).get("penalty_schedule")
+            if schedule:
+                stages[label] = stage_starts(schedule)
+            folders[Path(path).resolve()] = label
         else:
             _, sidecar = load_tensors(path, "monoavoid export-policy")
             runs[label or Path(path).stem] = sidecar["training_evaluations"]
     validation = json.loads(Path(args.selection).read_text())["candidates"] if args.selection else None
-    print(plot_learning_curve(runs, args.out, validation))
+    for row in validation or []:  # a candidate's star in its run's colour (snapshots live in RUN/snapshots/)
+        row["run"] = folders.get(Path(row["weights"]).resolve().parent.parent)
+    print(plot_learning_curve(runs, args.out, validation, stages))
     return 0
 
 
@@ -334,7 +341,8 @@ def _add_depth_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--depth", choices=list(DEPTHS), default="estimated",
                         help="depth map every part reads: the depth CNN's estimate (the paper's system; default) "
                              "or the true one")
-    parser.add_argument("--depth-weights", help="depth CNN weights, a registered name or a path (default: depth)")
+    parser.add_argument("--depth-weights", help="depth CNN weights, a registered name or a path (default: the "
+                                                "one the RL pilot was trained on, else depth)")
 
 
 def _add_course_flag(parser: argparse.ArgumentParser) -> None:

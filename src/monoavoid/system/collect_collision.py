@@ -20,13 +20,13 @@ from typing import Any
 import numpy as np
 
 from monoavoid.features import feature_vector
-from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_POLICY, DEFAULT_PREDICTOR, weights_path
+from monoavoid.registry import DEFAULT_POLICY, DEFAULT_PREDICTOR, weights_path
 from monoavoid.safety.data import load_collision_data, shard_name, shard_ok
 from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.sim.rollout import rollout
 from monoavoid.sim.wrappers import depth_key
 from monoavoid.system.closed_loop import fly_hybrid_and_record
-from monoavoid.system.systems import DEPTHS, SystemConfig, make_system
+from monoavoid.system.systems import DEPTHS, SystemConfig, depth_weights_for, make_system
 from monoavoid.system.workers import check_backend, run_tasks
 from monoavoid.weights_io import changed_digests, weights_digests
 
@@ -156,8 +156,8 @@ def _resolved(config: CollectCollisionConfig) -> dict:
     values = asdict(config)
     policy = weights_path(config.policy_weights or DEFAULT_POLICY[config.depth])
     values["policy_weights"] = str(policy.resolve()) if config.pilot == "rl" else None
-    values["depth_weights"] = (str(weights_path(config.depth_weights or DEFAULT_DEPTH).resolve())
-                               if config.depth == "estimated" else None)
+    depth = depth_weights_for(config.system)
+    values["depth_weights"] = str(weights_path(depth).resolve()) if depth is not None else None
     values["collision_weights"] = (str(weights_path(config.collision_weights or DEFAULT_PREDICTOR[config.pilot])
                                        .resolve()) if config.hybrid is not None else None)
     return values

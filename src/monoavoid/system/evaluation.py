@@ -22,7 +22,7 @@ import numpy as np
 
 from monoavoid.sim.courses import load_course
 from monoavoid.sim.rollout import rollout
-from monoavoid.system.systems import SystemConfig, make_system
+from monoavoid.system.systems import SystemConfig, depth_weights_for, make_system
 from monoavoid.system.workers import check_backend, run_tasks
 from monoavoid.weights_io import atomic_write_text, changed_digests, git_revision, weights_digests
 
@@ -172,11 +172,11 @@ def markdown_table(summary: dict) -> str:
 def resolved_settings(config: EvaluateConfig) -> dict:
     """What the rows of a CSV depend on: the system with every weights file spelled out (so that a default and
     its path compare equal) and the first course seed. A resume with other settings is refused."""
-    from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_POLICY, DEFAULT_PREDICTOR, weights_path
+    from monoavoid.registry import DEFAULT_POLICY, DEFAULT_PREDICTOR, weights_path
 
     system = asdict(config.system)
-    system["depth_weights"] = (str(weights_path(config.system.depth_weights or DEFAULT_DEPTH).resolve())
-                               if config.system.depth == "estimated" else None)
+    depth = depth_weights_for(config.system)
+    system["depth_weights"] = str(weights_path(depth).resolve()) if depth is not None else None
     system["policy_weights"] = (str(weights_path(config.system.policy_weights or DEFAULT_POLICY[config.system.depth])
                                     .resolve()) if config.system.nominal == "rl" else None)
     learned = config.system.trigger == "learned" and config.system.system not in ("rl", "straight", "dodge")

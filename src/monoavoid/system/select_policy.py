@@ -34,7 +34,8 @@ SHIPPED_TEST_COLLISION = 0.134
 SHIP_RULE = f"""Written before the test courses are flown (docs/policy.md, "Selection"): the chosen policy replaces
 `policy.safetensors` only if, on the 1000 Table 3 test courses (course seeds 10000+, estimated depth), its
 completion rate is above the shipped policy's {SHIPPED_TEST_COMPLETION:.1%} and its collision rate is at most
-{SHIPPED_TEST_COLLISION:.1%}."""
+{SHIPPED_TEST_COLLISION:.1%}, each flown on the depth CNN it was trained on (the shipped one: `depth`), which ships
+with it (`system.systems.depth_weights_for`)."""
 
 
 def ship_verdict(test_summary: dict) -> tuple[bool, str]:
@@ -46,8 +47,11 @@ def ship_verdict(test_summary: dict) -> tuple[bool, str]:
                        f"{protocol}, needs ('rl', 'paper', 1000, 10000, 'estimated')")
     completion, collision = test_summary["completion_rate"], test_summary["collision_rate"]
     ships = completion > SHIPPED_TEST_COMPLETION and collision <= SHIPPED_TEST_COLLISION
+    # The system tested is the policy with the depth CNN it flew on (the shipped figures: on `depth`).
+    depth = test_summary.get("system_config", {}).get("depth_weights") or "its training CNN"
     return ships, (f"completion {completion:.1%} (shipped {SHIPPED_TEST_COMPLETION:.1%}), collision {collision:.1%} "
-                   f"(at most {SHIPPED_TEST_COLLISION:.1%}): {'ships' if ships else 'does not ship'}")
+                   f"(at most {SHIPPED_TEST_COLLISION:.1%}), flown on depth CNN {depth}: "
+                   f"{'ships' if ships else 'does not ship'}")
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from typing import Any
 from monoavoid.contingency.astar import AStarPlanner
 from monoavoid.contingency.expert import make_expert
 from monoavoid.contingency.trigger import CorridorTrigger
-from monoavoid.registry import DEFAULT_POLICY, DEFAULT_PREDICTOR
+from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_POLICY, DEFAULT_PREDICTOR, weights_path
 from monoavoid.sim.config import EnvConfig
 from monoavoid.sim.courses import load_course
 from monoavoid.sim.env import StreetCourseEnv
@@ -53,7 +53,8 @@ class SystemConfig:
     threshold: float = 0.5
     """P(collision) above which the contingency takes over."""
     depth_weights: str | None = None
-    """Depth CNN weights (name or path; default: the registry's "depth")."""
+    """Depth CNN weights (name or path; default: the one the RL pilot was trained on, else the registry's
+    "depth": `depth_weights_for`)."""
     policy_weights: str | None = None
     """Rainbow weights for `rl` and the hybrids (name or path; default: the shipped policy for the depth mode)."""
     collision_weights: str | None = None
@@ -96,12 +97,32 @@ class SystemConfig:
         return "rl" if self.system in ("rl", "hybrid-expert", "hybrid-astar") else "straight"
 
 
+def depth_weights_for(config: SystemConfig) -> str | None:
+    """The depth CNN a system flies on (None on true depth): the one asked for; else, around the RL pilot, the
+    one its policy was trained on (its sidecar's `config.depth_weights`), so that a policy trained on another CNN
+    is never flown on the default one unasked; else the registry's default."""
+    if config.depth != "estimated":
+        return None
+    if config.depth_weights:
+        return config.depth_weights
+    if config.nominal == "rl":
+        import json
+
+        policy = weights_path(config.policy_weights or DEFAULT_POLICY[config.depth])
+        sidecar = policy.with_suffix(".json")
+        trained_on = (json.loads(sidecar.read_text()).get("config", {}).get("depth_weights")
+                      if sidecar.exists() else None)
+        if trained_on:
+            return str(trained_on)
+    return DEFAULT_DEPTH
+
+
 def _env(config: SystemConfig, course: EnvConfig | None, render_mode: str | None) -> Any:
     env = StreetCourseEnv(course or load_course(config.course), render_mode=render_mode)
     if config.depth == "estimated":
         from monoavoid.perception.estimator import with_estimated_depth
 
-        return with_estimated_depth(env, config.depth_weights)
+        return with_estimated_depth(env, depth_weights_for(config))
     return env
 
 

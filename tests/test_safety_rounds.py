@@ -43,3 +43,27 @@ def test_one_round_of_the_safety_layer_collects_trains_validates_and_resumes(tmp
     assert main(argv) == 0  # everything on disk: a rerun resumes each step and ends with the same figures
     again = json.loads((tmp_path / "safety" / "rounds.json").read_text())
     assert [r["validation"] for r in again["rounds"]] == [r["validation"] for r in report["rounds"]]
+
+
+def test_the_safety_layer_flies_the_hybrid_it_will_guard(tmp_path):
+    from monoavoid.system.collect_collision import CollectCollisionConfig, _check_manifest
+    from monoavoid.system.safety_rounds import SafetyRoundsConfig, _hybrid
+
+    rounds = SafetyRoundsConfig(system="hybrid-astar", astar_backups=3, threshold=0.4, handback_cap=2)
+    flown = _hybrid(rounds, "w.safetensors")
+    assert (flown.astar_backups, flown.threshold, flown.handback_cap, flown.collision_weights) == (
+        3, 0.4, 2, "w.safetensors")
+    collect = CollectCollisionConfig(hybrid="hybrid-astar", astar_backups=3, out_dir=str(tmp_path))
+    assert collect.system.astar_backups == 3
+    _check_manifest(tmp_path, collect)
+    with pytest.raises(ValueError, match="astar_backups"):  # rows of another hybrid are not mixed in
+        _check_manifest(tmp_path, CollectCollisionConfig(hybrid="hybrid-astar", out_dir=str(tmp_path)))
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    for name in ("expert", "astar", "astar_backups", "threshold", "handback_cap"):
+        del manifest["config"][name]  # a folder from before the options were kept: the hybrid at its defaults
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    _check_manifest(tmp_path, CollectCollisionConfig(hybrid="hybrid-astar", out_dir=str(tmp_path)))
+    with pytest.raises(ValueError, match="need --system"):
+        CollectCollisionConfig(pilot="rl", threshold=0.3)
+    with pytest.raises(ValueError, match="A\\* systems"):
+        SafetyRoundsConfig(system="hybrid-expert", astar_backups=1)

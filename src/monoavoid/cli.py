@@ -186,7 +186,8 @@ def _collect_collision(args: argparse.Namespace) -> int:
                                     depth=args.depth, workers=args.workers, policy_weights=args.policy_weights,
                                     depth_weights=args.depth_weights, course=args.course, backend=args.backend,
                                     address=args.address, hybrid=args.system, collision_weights=args.collision_weights,
-                                    counterfactual=args.counterfactual, label_every=args.label_every)
+                                    counterfactual=args.counterfactual, label_every=args.label_every,
+                                    **_hybrid_options(args))
     with tqdm(unit="shard", desc="collect-collision") as bar:
         def progress(done: int, total: int) -> None:
             bar.total = total
@@ -370,6 +371,20 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
                              "astar-only, dodge")
     _add_course_flag(parser)
     _add_depth_flags(parser)
+    _add_hybrid_flags(parser)
+    parser.add_argument("--trigger", choices=list(TRIGGERS), default="learned",
+                        help="what starts the contingency: the collision predictor or the geometric corridor stand-in")
+    parser.add_argument("--trigger-range", type=float, default=8.0,
+                        help="--trigger corridor: obstacle in the drone's corridor nearer than this (m)")
+    parser.add_argument("--policy-weights",
+                        help="Rainbow weights for rl and the hybrids (name or path; default: shipped)")
+    parser.add_argument("--collision-weights", help="collision predictor weights (name or path; default: shipped for "
+                                                    "the nominal pilot)")
+
+
+def _add_hybrid_flags(parser: argparse.ArgumentParser) -> None:
+    """How a hybrid flies (`systems.HYBRID_OPTIONS`): for the systems, and for the safety layer's data and rounds,
+    which must fly the hybrid they guard."""
     parser.add_argument("--expert", choices=list(EXPERTS), default="improved",
                         help="contingency expert: Algorithm 1 as written (paper), corridor-clearing (improved), or "
                              "that and never sidestepping into an obstacle it saw earlier beside it (remembering)")
@@ -379,29 +394,23 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
     parser.add_argument("--astar-backups", type=int, default=0, metavar="N",
                         help="A*: when no path is found, back up 1 m and plan again up to N times before the "
                              "appendix's turns (default 0: the appendix's rules)")
-    parser.add_argument("--trigger", choices=list(TRIGGERS), default="learned",
-                        help="what starts the contingency: the collision predictor or the geometric corridor stand-in")
-    parser.add_argument("--trigger-range", type=float, default=8.0,
-                        help="--trigger corridor: obstacle in the drone's corridor nearer than this (m)")
     parser.add_argument("--threshold", type=float, default=0.5, help="P(collision) that starts the contingency")
     parser.add_argument("--handback-cap", type=int, default=None, metavar="N",
                         help="hybrids: after N hand-backs in a row that the predictor alarmed on, let the nominal "
                              "pilot fly 10 steps unchecked (default: uncapped)")
-    parser.add_argument("--policy-weights",
-                        help="Rainbow weights for rl and the hybrids (name or path; default: shipped)")
-    parser.add_argument("--collision-weights", help="collision predictor weights (name or path; default: shipped for "
-                                                    "the nominal pilot)")
+
+
+def _hybrid_options(args: argparse.Namespace) -> dict:
+    return {"expert": args.expert, "astar": args.astar, "astar_backups": args.astar_backups,
+            "threshold": args.threshold, "handback_cap": args.handback_cap}
 
 
 def _system_config(args: argparse.Namespace):
     from monoavoid.system.systems import SystemConfig
 
-    return SystemConfig(system=args.system, depth=args.depth, expert=args.expert, astar=args.astar,
-                        astar_backups=args.astar_backups,
-                        trigger=args.trigger,
-                        trigger_range_m=args.trigger_range, threshold=args.threshold, depth_weights=args.depth_weights,
-                        policy_weights=args.policy_weights, collision_weights=args.collision_weights,
-                        course=args.course, handback_cap=args.handback_cap)
+    return SystemConfig(system=args.system, depth=args.depth, trigger=args.trigger, trigger_range_m=args.trigger_range,
+                        depth_weights=args.depth_weights, policy_weights=args.policy_weights,
+                        collision_weights=args.collision_weights, course=args.course, **_hybrid_options(args))
 
 
 # ----------------------------------------------------------------------------------------------- one per command
@@ -463,7 +472,8 @@ def _train_safety(args: argparse.Namespace) -> int:
                                 initial_weights=args.initial_weights, depth=args.depth, course=args.course,
                                 counterfactual=not args.observed_only, label_every=args.label_every,
                                 history=_history(args.history), ema=args.ema, batches=args.batches, out_dir=args.out,
-                                workers=args.workers, backend=args.backend, address=args.address)
+                                workers=args.workers, backend=args.backend, address=args.address,
+                                **_hybrid_options(args))
     report = train_safety(config, progress=print)
     for entry in report["rounds"]:
         v = entry["validation"]
@@ -501,6 +511,7 @@ def _add_train_safety(sub) -> None:
                         help="keep and validate a moving average of the weights with this decay per batch (0: off)")
     safety.add_argument("--out", default="runs/safety")
     _add_course_flag(safety)
+    _add_hybrid_flags(safety)
     _add_workers_flags(safety)
     safety.set_defaults(func=_train_safety)
 
@@ -683,6 +694,7 @@ def _add_collision_commands(sub) -> None:
                               "snapshot of the simulator")
     _add_label_every_flag(collect)
     _add_course_flag(collect)
+    _add_hybrid_flags(collect)
     collect.set_defaults(func=_collect_collision)
 
     train_c = sub.add_parser("train-collision", help="train the collision predictor (25 %% positive batches; resumes)")

@@ -10,9 +10,9 @@ written down before any test course is flown (`CHOICE_RULE`), never by open-loop
 it wrote (the collector's shards, the trainer's checkpoints, the evaluation's CSV); `OUT/rounds.json` holds the
 figures of every round and the choice.
 
-The hybrid that collects and validates is the system at its defaults (its default expert or A*, the default
-threshold, no hand-back cap): a predictor for a hybrid flown otherwise needs rounds flown that way, which this
-command does not offer yet.
+The hybrid that collects and validates flies with the options given (`HYBRID_OPTIONS`: expert, A* and its
+back-ups, threshold, hand-back cap; default: the system's defaults), so the predictor learns the hybrid it will
+guard; a predictor is for the hybrid flown that way.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from monoavoid.registry import DEFAULT_PREDICTOR, weights_path
 from monoavoid.safety.training import TrainCollisionConfig, train_collision
 from monoavoid.system.collect_collision import HYBRIDS, CollectCollisionConfig, collect_collision
 from monoavoid.system.evaluation import EvaluateConfig, evaluate
-from monoavoid.system.systems import SystemConfig
+from monoavoid.system.systems import HYBRID_OPTIONS, SystemConfig
 from monoavoid.system.workers import check_backend
 from monoavoid.weights_io import atomic_write_text, git_revision
 
@@ -67,11 +67,19 @@ class SafetyRoundsConfig:
     workers: int = 2
     backend: str = "local"
     address: str | None = None
+    expert: str = "improved"
+    """How the hybrid flies (`HYBRID_OPTIONS`, as in SystemConfig): the rounds collect and validate with the
+    hybrid the predictor will guard."""
+    astar: str = "paper"
+    astar_backups: int = 0
+    threshold: float = 0.5
+    handback_cap: int | None = None
 
     def __post_init__(self) -> None:
         check_backend(self.backend, self.address)
         if self.system not in HYBRIDS:
             raise ValueError(f"system must be one of {', '.join(HYBRIDS)}, got {self.system!r}")
+        _hybrid(self)  # the hybrid's options are checked now, not hours in
         if self.rounds < 0 or self.episodes < 1 or self.val_episodes < 1 or self.batches < 1:
             raise ValueError("rounds must be >= 0 and episodes, val_episodes and batches >= 1")
         if self.label_every < 1 or (self.label_every > 1 and not self.counterfactual):
@@ -79,6 +87,12 @@ class SafetyRoundsConfig:
         # The training settings are checked now, not when round 1's training starts hours in.
         trainer = _training_config(self, (), "")
         object.__setattr__(self, "history", trainer.history)
+
+
+def _hybrid(config: SafetyRoundsConfig, weights: str | None = None) -> SystemConfig:
+    """The hybrid the rounds fly, guarded by `weights`."""
+    return SystemConfig(system=config.system, depth=config.depth, collision_weights=weights, course=config.course,
+                        **{name: getattr(config, name) for name in HYBRID_OPTIONS})
 
 
 def _training_config(config: SafetyRoundsConfig, data: tuple[str, ...], out_dir: str) -> TrainCollisionConfig:
@@ -90,9 +104,8 @@ def _training_config(config: SafetyRoundsConfig, data: tuple[str, ...], out_dir:
 
 def _validate(config: SafetyRoundsConfig, weights: str, name: str) -> dict:
     out = Path(config.out_dir) / "validation"
-    system = SystemConfig(system=config.system, depth=config.depth, collision_weights=weights, course=config.course)
-    summary = evaluate(EvaluateConfig(system=system, episodes=config.val_episodes, seed=config.val_seed,
-                                      workers=config.workers, csv_path=str(out / f"{name}.csv"),
+    summary = evaluate(EvaluateConfig(system=_hybrid(config, weights), episodes=config.val_episodes,
+                                      seed=config.val_seed, workers=config.workers, csv_path=str(out / f"{name}.csv"),
                                       backend=config.backend, address=config.address), out / f"{name}.json")
     return {k: summary[k] for k in ("completion_rate", "collision_rate", "out_of_bounds_rate", "timeout_rate",
                                     "completion_rate_se", "episode_length_mean")}
@@ -130,7 +143,7 @@ def train_safety(config: SafetyRoundsConfig, progress: Callable[[str], None] | N
             label_every=config.label_every, episodes=config.episodes, seed=config.seed + (k - 1) * config.episodes,
             out_dir=str(folder),
             depth=config.depth, course=config.course, workers=config.workers, backend=config.backend,
-            address=config.address))
+            address=config.address, **{name: getattr(config, name) for name in HYBRID_OPTIONS}))
         data.append(str(folder))
         run = out / f"train_round{k}"
         say(f"round {k}: training on {len(data)} folders into {run}")

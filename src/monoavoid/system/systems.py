@@ -30,6 +30,9 @@ TRIGGERS = ("learned", "corridor")
 DEPTHS = ("estimated", "true")
 EXPERTS = ("paper", "improved", "remembering")
 ASTARS = ("paper", "improved")
+HYBRID_OPTIONS = ("expert", "astar", "astar_backups", "threshold", "handback_cap")
+"""The SystemConfig fields, weights apart, that change how a hybrid flies: a safety layer's data and validation
+fly the hybrid with the same ones as the hybrid it will guard."""
 
 
 @dataclass(frozen=True)

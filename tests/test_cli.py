@@ -58,6 +58,7 @@ def test_evaluate_writes_contract_fields_and_resumes(tmp_path, capsys):
                   "activations_per_episode", "handback_alarms_per_episode", "releases_per_episode"):
         assert field in summary
     assert summary["handback_alarms_per_episode"] == 0.0  # the straight pilot never hands over
+    assert 0.0 < summary["depth_mae_m"] < 5.0  # the depth CNN's error on the frames flown (estimated depth)
     assert summary["episodes"] == 2
     rows = (tmp_path / "straight.csv").read_text().splitlines()
     assert len(rows) == 3
@@ -69,6 +70,10 @@ def test_evaluate_writes_contract_fields_and_resumes(tmp_path, capsys):
     assert rows_after[1] == rows[1] and len(rows_after) == 4
     assert json.loads(out.read_text())["episodes"] == 3
     assert "| straight | 3 |" in capsys.readouterr().out
+    args[4] = "1"  # a shorter rerun into the same CSV summarises its seed and keeps every row flown
+    assert main(args) == 0
+    assert json.loads(out.read_text())["episodes"] == 1
+    assert (tmp_path / "straight.csv").read_text().splitlines() == rows_after[:1] + sorted(rows_after[1:])
 
 
 def test_evaluate_rejects_unknown_system(capsys):
@@ -128,15 +133,15 @@ def test_evaluate_reruns_an_episode_whose_worker_died(tmp_path, monkeypatch, cap
 def test_an_evaluation_csv_from_before_the_hand_back_columns_still_resumes(tmp_path):
     import csv
 
-    from monoavoid.system.evaluation import FIELDS, REQUIRED_FIELDS, _mean_of_known, _read_rows
+    from monoavoid.system.evaluation import FIELDS, REQUIRED_FIELDS, _mean_of_known, read_rows
 
-    assert set(FIELDS) - set(REQUIRED_FIELDS) == {"handback_alarms", "releases"}
+    assert set(FIELDS) - set(REQUIRED_FIELDS) == {"handback_alarms", "releases", "depth_mae_m"}
     path = tmp_path / "old.csv"
     with open(path, "w", newline="") as handle:
         writer = csv.DictWriter(handle, REQUIRED_FIELDS)  # the header an older release wrote
         writer.writeheader()
         writer.writerow({**dict.fromkeys(REQUIRED_FIELDS, "0"), "seed": "7", "outcome": "completed", "error": ""})
-    rows = _read_rows(path, {7, 8})
+    rows = read_rows(path, {7, 8})
     assert list(rows) == [7]  # kept, not flown again
     new = tmp_path / "new.csv"  # today's header; the last line cut by a kill inside the later columns
     full = {**dict.fromkeys(FIELDS, "0"), "outcome": "completed", "error": "", "handback_alarms": "12"}
@@ -146,7 +151,7 @@ def test_an_evaluation_csv_from_before_the_hand_back_columns_still_resumes(tmp_p
         writer.writerow({**full, "seed": "7"})
         writer.writerow({**full, "seed": "8"})
     new.write_text(new.read_text().rstrip("\r\n")[:-3])  # "...,12,0" -> "...,1"
-    assert list(_read_rows(new, {7, 8})) == [7]
+    assert list(read_rows(new, {7, 8})) == [7]
     assert _mean_of_known(list(rows.values()), "handback_alarms") is None  # unknown, not zero
     assert _mean_of_known([{"handback_alarms": "2"}, {"handback_alarms": ""}, {"handback_alarms": "0"}],
                           "handback_alarms") == 1.0

@@ -279,6 +279,11 @@ def test_improved_expert_breaks_a_deadlock_by_sidestepping_towards_the_middle():
     expert.start(obs_for(clear, y=-4.6))
     expert.act(obs_for(clear, y=-4.6))
     assert expert.finished  # a new episode starts with no deadlock count
+    # ... and its first activation is not counted against the last one of the episode before (it was, so an
+    # episode's flight depended on which episode its worker had flown before it)
+    expert.reset()
+    expert.start(obs_for(clear, y=-4.6))
+    assert expert.short_activations == 0
 
 
 def test_the_improved_astar_keeps_a_car_that_left_the_view_beside_the_drone():

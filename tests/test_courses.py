@@ -145,6 +145,7 @@ def test_evaluate_suite_writes_a_table_per_course_on_paired_seeds(tmp_path):
     assert (tmp_path / "straight_suite.png").stat().st_size > 5_000
     table = (tmp_path / "straight_suite.md").read_text()
     assert "| paper | 3 |" in table and "| narrow | 3 |" in table and "reference" in table
+    assert "change vs paper" in table and table.splitlines()[2].endswith("| - |")  # true depth: no CNN error
     for name in ("paper", "narrow"):
         rows = (tmp_path / f"straight_{name}.csv").read_text().splitlines()[1:]
         assert [row.split(",")[0] for row in rows] == ["30000000", "30000001", "30000002"]  # the same seeds
@@ -175,15 +176,18 @@ def test_the_example_course_runs_through_evaluate_and_demo_unchanged(tmp_path):
 def test_suite_table_puts_systems_side_by_side_with_a_paired_comparison(tmp_path, capsys):
     import csv
 
+    from monoavoid.system.evaluation import FIELDS
     from monoavoid.system.suite import SuiteRun, compare_suites
 
     def write(folder, system, course, outcomes):
         path = tmp_path / folder / f"{system}_{course}.csv"
         path.parent.mkdir(exist_ok=True)
         with open(path, "w", newline="") as handle:
-            writer = csv.DictWriter(handle, ["seed", "outcome"])
+            writer = csv.DictWriter(handle, FIELDS)
             writer.writeheader()
-            writer.writerows({"seed": i, "outcome": o} for i, o in enumerate(outcomes))
+            writer.writerows({**dict.fromkeys(FIELDS, "0"), "seed": i, "outcome": o, "error": ""}
+                             for i, o in enumerate(outcomes))
+        return path
 
     write("a", "hybrid-expert", "paper", ["completed"] * 4)
     write("a", "hybrid-expert", "dense", ["completed", "collision", "completed", "out_of_bounds"])
@@ -197,6 +201,14 @@ def test_suite_table_puts_systems_side_by_side_with_a_paired_comparison(tmp_path
     # paired: seeds 0..3 hybrid [1,0,1,0] - rl [0,0,1,1] = [1,0,0,-1]: mean 0, se 0.408
     assert rows["dense"].endswith("| +0.0 +- 40.8 |")
     assert rows["fog"] == "| fog | - | - | - |"
+    # A run still flying (two courses and a half-written line) puts every column of that row on its seeds
+    partial = write("c", "expert-only", "dense", ["completed", "completed"])
+    partial.write_text(partial.read_text() + "2,coll")
+    runs.append(SuiteRun.parse(f"{tmp_path / 'c'}:expert-only"))
+    rows = {line.split(" | ")[0].strip("| "): line
+            for line in compare_suites(runs, ("dense",), versus=("hybrid-expert", "RL")).splitlines()[2:]}
+    assert "100.0 / 0.0 / 0.0 % (2)" in rows["dense"] and "50.0 / 50.0 / 0.0 % (2)" in rows["dense"]
+    assert "0.0 / 100.0 / 0.0 % (2)" in rows["dense"] and rows["dense"].endswith("| +50.0 +- 50.0 |")
     with pytest.raises(ValueError, match="expected \\[LABEL=\\]DIR:SYSTEM"):
         SuiteRun.parse("out/suite")
     with pytest.raises(ValueError, match="both must be labels"):

@@ -291,7 +291,9 @@ class AStarPlanner:
         return self.square_memory.remembered
 
     def reset(self) -> None:
-        """A new episode: forget the remembered squares."""
+        """A new episode: no plan in progress, no remembered squares."""
+        self.stage = Stage.DONE
+        self.plans = []
         self.square_memory.reset()
 
     def observe(self, obs: dict[str, np.ndarray]) -> None:

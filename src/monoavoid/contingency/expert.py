@@ -69,6 +69,12 @@ class PaperExpert:
         self.side = 0
         self.steps = 0
 
+    def reset(self) -> None:
+        """A new episode: no manoeuvre in progress (an episode can end mid-manoeuvre)."""
+        self.phase = Phase.DONE
+        self.side = 0
+        self.steps = 0
+
     @property
     def finished(self) -> bool:
         return self.phase is Phase.DONE
@@ -204,8 +210,12 @@ class ImprovedExpert(PaperExpert):
         self.square_memory = SquareMemory(self.config, depth_key, self.geometry)
 
     def reset(self) -> None:
-        """A new episode: forget the deadlock count (and the remembered obstacles)."""
+        """A new episode: forget the deadlock count, the last activation (whose length `start` reads: left over,
+        it made an episode's first activation depend on the episode flown before it) and the remembered
+        obstacles."""
+        super().reset()
         self.short_activations = 0
+        self.turned = False
         self.square_memory.reset()
 
     def observe(self, obs: dict[str, np.ndarray]) -> None:

@@ -30,7 +30,7 @@ log = logging.getLogger(__name__)
 REQUIRED_FIELDS = ["seed", "outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m",
                    "collision_with", "collided_after_contingency", "wall_s", "error"]
 # Added later: a CSV written before them still resumes (its rows read them as empty).
-LATER_FIELDS = ["handback_alarms", "releases"]
+LATER_FIELDS = ["handback_alarms", "releases", "depth_mae_m"]
 FIELDS = REQUIRED_FIELDS + LATER_FIELDS
 
 
@@ -57,8 +57,17 @@ class EvaluateConfig:
 
 
 def fly_episode(env, pilot, seed: int) -> dict:
-    """One episode through `rollout`, as a CSV row."""
-    row = rollout(env, pilot, seed)
+    """One episode through `rollout`, as a CSV row; on estimated depth with the depth CNN's error on the frames
+    the system flew (`depth_mae_m`: |estimate - true depth| over the 9x16 cells, averaged over the episode's
+    steps), so every evaluation says how well it saw, on exactly the courses and frames it flew."""
+    errors: list[float] = []
+
+    def depth_error(obs: dict, action: object, controller: str) -> None:
+        if "depth_estimate" in obs:
+            errors.append(float(np.abs(obs["depth_estimate"] - obs["depth"]).mean()))
+
+    row = rollout(env, pilot, seed, on_step=depth_error)
+    row["depth_mae_m"] = float(np.mean(errors)) if errors else ""
     return {**{k: row[k] for k in FIELDS if k in row}, "error": ""}
 
 
@@ -81,8 +90,8 @@ def _fly(state: tuple, seed: int) -> dict:
     return fly_episode(env, pilot, seed)
 
 
-def _read_rows(path: Path, seeds: set[int]) -> dict[int, dict]:
-    """Rows already written for these seeds (a half-written last line from a kill is ignored)."""
+def read_rows(path: Path, seeds: set[int] | None = None) -> dict[int, dict]:
+    """Rows already written for these seeds, or all (a half-written last line from a kill is ignored)."""
     rows: dict[int, dict] = {}
     if not path.exists():
         return rows
@@ -98,7 +107,7 @@ def _read_rows(path: Path, seeds: set[int]) -> dict[int, dict]:
                 seed = int(row["seed"])
             except ValueError:
                 continue
-            if seed in seeds:
+            if seeds is None or seed in seeds:
                 rows[seed] = row
     return rows
 
@@ -137,6 +146,7 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
         "activations_per_episode": float(activations.mean()),
         "handback_alarms_per_episode": _mean_of_known(rows, "handback_alarms"),
         "releases_per_episode": _mean_of_known(rows, "releases"),
+        "depth_mae_m": _mean_of_known(rows, "depth_mae_m"),
         "episode_length_mean": float(completed.mean()) if len(completed) else None,
         "episode_length_se": float(completed.std(ddof=1) / math.sqrt(len(completed))) if len(completed) > 1 else None,
         "completion_rate_se": math.sqrt(rate("completed") * (1 - rate("completed")) / n),
@@ -150,6 +160,8 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
             "handback_alarms": "activations that began the step after a hand-back: the hand-back guard firing "
                                "(a released alarm, --handback-cap, is not one)",
             "releases": "times the hand-back cap let the nominal pilot fly unchecked (--handback-cap)",
+            "depth_mae_m": "the depth CNN's mean absolute error (m) over the 9x16 cells of the frames flown, "
+                           "mean over episodes (None on true depth)",
         },
     }
 
@@ -191,7 +203,7 @@ def resolved_settings(config: EvaluateConfig) -> dict:
 def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> None:
     """Keep the settings beside the CSV (`NAME.csv.settings.json`); refuse to resume rows flown otherwise."""
     path = csv_path.with_name(csv_path.name + ".settings.json")
-    wanted = resolved_settings(config)
+    wanted = {**resolved_settings(config), "git_revision": git_revision()}
     if resuming:
         if not path.exists():
             raise ValueError(f"{csv_path} holds rows but no {path.name}, so what flew them is unknown; "
@@ -202,6 +214,11 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
         changed = [f"system.{k}" for k in sorted(wanted["system"])
                    if saved["system"].get(k, defaults.get(k)) != wanted["system"][k]]
         changed += [key for key in ("seed", "course") if saved.get(key) != json.loads(json.dumps(wanted[key]))]
+        if saved.get("git_revision") not in (None, wanted["git_revision"]):
+            # told, not refused: most commits change no flight, and the rows say nothing of the code that flew them
+            log.warning("%s: resuming rows flown at revision %s with revision %s; if the code that flies changed "
+                        "in between, evaluate into a new --csv", csv_path, saved["git_revision"],
+                        wanted["git_revision"])
         retrained = changed_digests(saved.get("weights_sha256"), wanted["weights_sha256"])
         if retrained:
             raise ValueError(f"{csv_path} was flown with other {', '.join(retrained)} weights: the file(s) "
@@ -251,7 +268,10 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
     _check_output_path(csv_path, "--csv")
     env, _ = make_system(config.system)  # loads and checks every weights file once, here
     env.close()
-    done = _read_rows(csv_path, set(seeds)) if csv_path else {}
+    # Every row on file is kept, the seeds asked for or not: a shorter rerun (--episodes 20 into a CSV of 200)
+    # summarises its seeds and loses none of the others.
+    kept = read_rows(csv_path) if csv_path else {}
+    done = {s: kept[s] for s in seeds if s in kept}
     if csv_path is not None:
         _check_settings(csv_path, config, resuming=csv_path.exists() and csv_path.stat().st_size > 0)
     todo = [s for s in seeds if s not in done]
@@ -265,9 +285,8 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
         with open(tmp, "w", newline="") as rewrite:
             w = csv.DictWriter(rewrite, FIELDS)
             w.writeheader()
-            for s in seeds:
-                if s in done:
-                    w.writerow({k: done[s].get(k, "") for k in FIELDS})
+            for s in sorted(kept):
+                w.writerow({k: kept[s].get(k, "") for k in FIELDS})
         os.replace(tmp, csv_path)
         handle = open(csv_path, "a", newline="")  # noqa: SIM115 - appended to as episodes finish; closed below
         writer = csv.DictWriter(handle, FIELDS)

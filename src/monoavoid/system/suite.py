@@ -8,7 +8,6 @@ The suite's seeds (SUITE_SEED + i) are used by no training run and by no other t
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
@@ -17,14 +16,16 @@ from pathlib import Path
 import numpy as np
 
 from monoavoid.sim.courses import SUITE, course_path
-from monoavoid.system.evaluation import EvaluateConfig, evaluate, json_text
+from monoavoid.system.evaluation import EvaluateConfig, evaluate, json_text, read_rows
 from monoavoid.system.systems import SystemConfig
 from monoavoid.system.workers import check_backend
 from monoavoid.weights_io import atomic_write_text, git_revision
 
 SUITE_SEED = 30_000_000
-"""First course seed of the suite: training uses seeds below 10,000 (and 5,000,000+ for the policy's greedy
-evaluations), Table 6 10,000+, the depth tests 1,000,000+, the collision tests 3,000,000+, validation 7,000,000+."""
+"""First course seed of the suite, met by no other range: the policy trains on seed * 100,000 + episode (sweep
+seeds 0-2) and evaluates on 5,000,000+, select-policy 5,500,000+, the collision data 0-7,999, Table 6 10,000+,
+the depth tests 1,000,000+, the collision tests 3,000,000+, hybrid validation 7,000,000+, train-safety
+20,000,000+, the family depth data 40,000,000+."""
 
 
 @dataclass(frozen=True)
@@ -52,9 +53,10 @@ def _stem(course: str) -> str:
     return Path(course).stem
 
 
-def _outcomes(csv_path: Path) -> dict[int, str]:
-    with open(csv_path, newline="") as handle:
-        return {int(row["seed"]): row["outcome"] for row in csv.DictReader(handle)}
+def _outcomes(csv_path: Path, seeds: set[int] | None = None) -> dict[int, str]:
+    """Seed -> outcome of the whole rows of an evaluation CSV (a half-written line from a live or killed run is
+    left out), of `seeds` only when given."""
+    return {seed: row["outcome"] for seed, row in read_rows(csv_path, seeds).items()}
 
 
 def paired_change(reference: dict[int, str], shifted: dict[int, str],
@@ -71,16 +73,21 @@ def suite_table(system: str, summaries: dict[str, dict], changes: dict[str, tupl
     def pct(value: float | None) -> str:
         return "-" if value is None else f"{100 * value:.1f} %"
 
-    lines = [f"| course ({system}) | episodes | completion | change vs paper | collision | out of bounds | timeout | "
-             "completed length |", "|---|---|---|---|---|---|---|---|"]
+    reference = next(iter(summaries))
+    lines = [f"| course ({system}) | episodes | completion | change vs {reference} | collision | out of bounds | "
+             "timeout | completed length | depth CNN error (m) |", "|---|---|---|---|---|---|---|---|---|"]
     for name, s in summaries.items():
         change, se = changes.get(name, (0.0, 0.0))
         length = s["episode_length_mean"]
         lines.append(f"| {name} | {s['episodes']} | {pct(s['completion_rate'])} | "
                      f"{'reference' if name == next(iter(summaries)) else f'{100 * change:+.1f} +- {100 * se:.1f}'} | "
                      f"{pct(s['collision_rate'])} | {pct(s['out_of_bounds_rate'])} | {pct(s['timeout_rate'])} | "
-                     f"{'-' if length is None else f'{length:.1f}'} |")
+                     f"{'-' if length is None else f'{length:.1f}'} | {_metres(s.get('depth_mae_m'))} |")
     return "\n".join(lines)
+
+
+def _metres(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
 
 
 def plot_suite(system: str, summaries: dict[str, dict], path: Path) -> Path:
@@ -118,7 +125,7 @@ def evaluate_suite(config: SuiteConfig, progress: Callable[[str], None] | None =
                                                   episodes=config.episodes, seed=config.seed, workers=config.workers,
                                                   csv_path=str(stem.with_suffix(".csv")), backend=config.backend,
                                                   address=config.address), stem.with_suffix(".json"))
-        outcomes[name] = _outcomes(stem.with_suffix(".csv"))
+        outcomes[name] = _outcomes(stem.with_suffix(".csv"), {config.seed + i for i in range(config.episodes)})
     reference = _stem(config.courses[0])
     changes = {name: paired_change(outcomes[reference], outcomes[name]) for name in summaries}
     table = suite_table(system, summaries, changes)
@@ -129,7 +136,8 @@ def evaluate_suite(config: SuiteConfig, progress: Callable[[str], None] | None =
               "table": table, "plot": str(plot),
               "per_course": {name: {k: summaries[name][k] for k in (
                   "completion_rate", "collision_rate", "out_of_bounds_rate", "timeout_rate", "episode_length_mean",
-                  "contingency_activation_rate", "wall_clock_s")} | {"completion_change_vs_reference": changes[name][0],
+                  "contingency_activation_rate", "wall_clock_s")} | {"depth_mae_m": summaries[name].get("depth_mae_m"),
+                                                                     "completion_change_vs_reference": changes[name][0],
                                                                      "completion_change_se": changes[name][1]}
                   for name in summaries}}
     atomic_write_text(out / f"{system}_suite.json", json_text(result))
@@ -161,9 +169,11 @@ class SuiteRun:
 
 def compare_suites(runs: list[SuiteRun], courses: tuple[str, ...] = SUITE,
                    versus: tuple[str, str] | None = None) -> str:
-    """A Markdown table, a row per course and a column per run (completion / collision / out of bounds over the
-    seeds it flew, and how many), and with `versus` = (A, B) the paired change A - B of the completion rate over
-    the seeds both flew, with its standard error. Courses a run has not flown show "-"."""
+    """A Markdown table, a row per course and a column per run (completion / collision / out of bounds, and over
+    how many courses), every column of a row over the same seeds: those every run that flew the course flew (so a
+    partial run does not compare its easy first courses with another's whole set); with `versus` = (A, B) the
+    paired change A - B of the completion rate over those seeds, with its standard error. Courses a run has not
+    flown show "-"."""
     by_label = {run.label: run for run in runs}
     if versus is not None and not set(versus) <= set(by_label):
         raise ValueError(f"--versus {versus[0]} {versus[1]}: both must be labels of the runs ({sorted(by_label)})")
@@ -172,20 +182,20 @@ def compare_suites(runs: list[SuiteRun], courses: tuple[str, ...] = SUITE,
     lines = [head, "|---|" + "---|" * (len(runs) + (1 if versus else 0))]
     for course in courses:
         cells = []
-        table: dict[str, dict[int, str]] = {}
+        table = {run.label: o for run in runs if (o := run.outcomes(course))}
+        shared = set.intersection(*(set(o) for o in table.values())) if table else set()
         for run in runs:
-            outcomes = run.outcomes(course)
-            if not outcomes:
+            if run.label not in table or not shared:
                 cells.append("-")
                 continue
-            table[run.label] = outcomes
-            values = list(outcomes.values())
+            values = [table[run.label][s] for s in shared]
             n = len(values)
             cells.append(f"{100 * values.count('completed') / n:.1f} / {100 * values.count('collision') / n:.1f} / "
                          f"{100 * values.count('out_of_bounds') / n:.1f} % ({n})")
         if versus:
             if versus[0] in table and versus[1] in table:
-                change, se = paired_change(table[versus[1]], table[versus[0]])
+                change, se = paired_change({s: table[versus[1]][s] for s in shared},
+                                           {s: table[versus[0]][s] for s in shared})
                 cells.append(f"{100 * change:+.1f} +- {100 * se:.1f}")
             else:
                 cells.append("-")

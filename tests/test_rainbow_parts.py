@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -185,3 +187,54 @@ def test_the_averaged_network_follows_the_online_one_at_its_decay():
     for name, value in agent.ema.named_parameters():
         assert torch.allclose(value, before[name] + 0.1, atol=1e-6), name
     assert RainbowAgent(RainbowConfig(ema_decay=0.0)).ema is None
+
+
+def test_the_return_support_covers_the_schedules_largest_penalty_and_the_seed_reaches_torch():
+    from monoavoid.policy.training import TrainPolicyConfig
+
+    assert TrainPolicyConfig(penalty_schedule="20:1000").rainbow.v_min == -25.0  # as before for lambda 20
+    curriculum = TrainPolicyConfig(penalty_schedule="20:1000,30:1000,40:1000", seed=3)
+    assert curriculum.rainbow.v_min == -45.0 and curriculum.rainbow.seed == 3
+    # a collision at lambda 40 is seen as -40, not clipped to the support's end
+    support = torch.linspace(curriculum.rainbow.v_min, curriculum.rainbow.v_max, curriculum.rainbow.atoms)
+    target = project_distribution(torch.full((1, len(support)), 1 / len(support)), torch.tensor([-40.0]),
+                                  torch.tensor([0.0]), support)
+    assert float((target * support).sum()) == pytest.approx(-40.0, abs=1e-4)
+    first, second = RainbowAgent(replace(curriculum.rainbow, seed=0)), RainbowAgent(curriculum.rainbow)
+    assert not torch.equal(next(first.online.parameters()), next(second.online.parameters()))
+
+
+def test_a_resumed_run_keeps_the_support_and_seed_it_was_started_with(tmp_path):
+    import json
+
+    from monoavoid.policy.training import TrainPolicyConfig, _with_the_checkpoints_support
+
+    config = TrainPolicyConfig(penalty_schedule="20:1000,40:1000", seed=1, out_dir=str(tmp_path))
+    checkpoint = tmp_path / "checkpoint.safetensors"
+    assert _with_the_checkpoints_support(config, checkpoint) is config  # nothing to resume
+    checkpoint.write_bytes(b"")
+    old = {"config": {"rainbow": {"v_max": 35.0, "atoms": 51}}}  # from before v_min and the seed were derived
+    checkpoint.with_suffix(".json").write_text(json.dumps(old))
+    resumed = _with_the_checkpoints_support(config, checkpoint)
+    assert (resumed.rainbow.v_min, resumed.rainbow.seed) == (-25.0, 0)
+
+
+def test_projection_at_the_supports_ends_stays_on_its_atoms():
+    support = torch.linspace(-45.0, 35.0, 51)
+    probs = torch.full((3, 51), 1 / 51)
+    target = project_distribution(probs, torch.tensor([35.0, 1e6, -1e6]), torch.tensor([0.0, 0.0, 0.0]), support)
+    assert torch.allclose(target.sum(1), torch.ones(3)) and target[0, -1] == pytest.approx(1.0)
+    assert target[1, -1] == pytest.approx(1.0) and target[2, 0] == pytest.approx(1.0)
+
+
+def test_sampling_never_returns_a_slot_past_the_stored_transitions():
+    replay = PrioritizedReplay(1000, 4, 0.5, seed=0)
+    for _ in range(3):
+        replay.add(np.zeros(4, np.float32), 0, 0.0, 0.99, np.zeros(4, np.float32))
+    for _ in range(200):
+        index, weights = replay.sample(64, 0.4)
+        assert index.max() < 3 and np.isfinite(weights).all()
+    # where rounding in the descent lands on an empty slot (priority 0: an infinite weight, a NaN batch)
+    replay.tree.find = lambda mass: np.full(len(mass), 999)
+    index, weights = replay.sample(8, 0.4)
+    assert (index == 2).all() and np.isfinite(weights).all()

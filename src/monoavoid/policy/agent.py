@@ -22,8 +22,11 @@ from monoavoid.policy.replay import PrioritizedReplay
 @dataclass(frozen=True)
 class RainbowConfig:
     atoms: int = 51
-    v_min: float = -25.0
-    """Worst discounted return is about -lambda (surrogate study: -25..35 fits; -25..110 wastes atoms)."""
+    v_min: float | None = None
+    """Lower end of the return support. The worst discounted return is about -lambda, and a target below v_min is
+    clipped to it, so a support ending above -lambda hides the penalty's size (until 2026-12-17 it was fixed at
+    -25, so lambda 30 and 40 trained as lambda ~25). None: -(largest penalty of the schedule + 5) in training
+    (`TrainPolicyConfig`; -25 for lambda 20, as the surrogate study chose), -25 elsewhere."""
     v_max: float = 35.0
     gamma: float = 0.99
     n_step: int = 3
@@ -45,10 +48,14 @@ class RainbowAgent:
         self.online = RainbowNet(inputs, actions, config.atoms)
         self.target = copy.deepcopy(self.online)
         self.target.set_noise(False)
-        self.support = torch.linspace(config.v_min, config.v_max, config.atoms)
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate, eps=1.5e-4)
+        self.support = torch.linspace(-25.0 if config.v_min is None else config.v_min, config.v_max, config.atoms)
+        self.reset_optimizer()
         self.ema = copy.deepcopy(self.online) if config.ema_decay > 0 else None
         self.updates = 0
+
+    def reset_optimizer(self) -> None:
+        """A fresh Adam (Rainbow's eps) over the online network."""
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=self.config.learning_rate, eps=1.5e-4)
 
     def q_values(self, features: torch.Tensor, net: RainbowNet | None = None) -> torch.Tensor:
         probs = (net or self.online)(features)  # [B, A, atoms]

@@ -17,6 +17,7 @@ def project_distribution(next_probs: torch.Tensor, rewards: torch.Tensor, discou
     delta = (v_max - v_min) / (atoms - 1)
     tz = (rewards[:, None] + discounts[:, None] * support[None, :]).clamp(v_min, v_max)  # Tz = R^n + (gamma^n)z
     b = (tz - v_min) / delta  # fractional atom index
+    b = b.clamp(0, atoms - 1)  # rounding at v_max must not index past the last atom
     lower, upper = b.floor().long(), b.ceil().long()
     # When b is an integer, lower == upper: give that atom the whole mass.
     lower[(upper > 0) & (lower == upper)] -= 1

@@ -25,7 +25,9 @@ class RLPilot:
         loaded = load_weights(weights, TRAIN_COMMAND)
         config = loaded.sidecar.get("config", {})
         rainbow = config.get("rainbow", {})
-        self.support = torch.linspace(rainbow.get("v_min", -25.0), rainbow.get("v_max", 35.0), rainbow.get("atoms", 51))
+        v_min = rainbow.get("v_min")  # policies from before the support followed the schedule: -25
+        self.support = torch.linspace(-25.0 if v_min is None else v_min, rainbow.get("v_max", 35.0),
+                                      rainbow.get("atoms", 51))
         self.inputs = config.get("inputs", "paper")  # what it was trained to read (policies before issue 18: paper)
         self.net = RainbowNet(check_policy_inputs(self.inputs), atoms=len(self.support))
         try:

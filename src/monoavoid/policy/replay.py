@@ -82,7 +82,8 @@ class PrioritizedReplay:
         total = self.tree.total
         edges = np.linspace(0, total, batch + 1)
         mass = self.rng.uniform(edges[:-1], edges[1:])
-        index = self.tree.find(np.minimum(mass, np.nextafter(total, 0)))
+        # rounding in the descent could reach a padding leaf past the stored transitions (priority 0)
+        index = np.minimum(self.tree.find(np.minimum(mass, np.nextafter(total, 0))), self.count - 1)
         probs = self.tree.leaf(index) / total
         weights = (self.count * probs) ** (-beta)
         return index, (weights / weights.max()).astype(np.float32)

@@ -17,7 +17,7 @@ import os
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -90,7 +90,16 @@ class TrainPolicyConfig:
     distances to the track's edges (for a course family whose track width varies)."""
 
     def __post_init__(self) -> None:
-        parse_schedule(self.penalty_schedule)
+        worst = max(penalty for penalty, _ in parse_schedule(self.penalty_schedule))
+        # The network's noise and initial weights follow the run's seed (they were always torch seed 0 before).
+        rainbow = replace(self.rainbow, seed=self.seed)
+        if rainbow.v_min is None:
+            rainbow = replace(rainbow, v_min=-(worst + 5.0))
+        elif rainbow.v_min > -worst:  # told, not refused: a run started before the support followed the schedule
+            log.warning("the return support starts at v_min %g, above -%g (the schedule's largest collision penalty): "
+                        "targets are clipped there, so penalties above %g train as %g", rainbow.v_min, worst,
+                        -rainbow.v_min, -rainbow.v_min)
+        object.__setattr__(self, "rainbow", rainbow)
         check_policy_inputs(self.inputs)
         if self.depth not in ("true", "estimated"):
             raise ValueError(f"depth must be 'true' or 'estimated', got {self.depth!r}")
@@ -229,6 +238,25 @@ def _outcome(infos: dict, i: int) -> str:
     return str(infos.get("outcome", [""] * (i + 1))[i])
 
 
+def _with_the_checkpoints_support(config: TrainPolicyConfig, checkpoint: Path) -> TrainPolicyConfig:
+    """A resumed run keeps the return support (and seed) its network was trained on: the atoms mean those
+    returns, and every snapshot's sidecar must say so for `RLPilot` to read them right."""
+    sidecar = checkpoint.with_suffix(".json")
+    if not checkpoint.exists() or not sidecar.exists():
+        return config
+    saved = json.loads(sidecar.read_text()).get("config", {}).get("rainbow", {})
+    keep = {k: saved[k] for k in ("v_min", "v_max", "atoms", "seed") if k in saved}
+    keep.setdefault("v_min", -25.0)  # checkpoints from before the support followed the schedule
+    keep.setdefault("seed", 0)  # ... and before the seed reached torch
+    if all(getattr(config.rainbow, k) == v for k, v in keep.items()):
+        return config
+    log.warning("resuming %s on the support and seed it was started with (%s), not %s", checkpoint.parent, keep,
+                {k: getattr(config.rainbow, k) for k in keep})
+    resumed = replace(config, rainbow=replace(config.rainbow, **keep))
+    object.__setattr__(resumed, "rainbow", replace(config.rainbow, **keep))  # __post_init__ re-derived them
+    return resumed
+
+
 def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | None = None) -> dict:
     from torch.utils.tensorboard import SummaryWriter
 
@@ -237,10 +265,11 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
     out.mkdir(parents=True, exist_ok=True)
     stages = parse_schedule(config.penalty_schedule)
     inputs = check_policy_inputs(config.inputs)
+    checkpoint = out / "checkpoint.safetensors"
+    config = _with_the_checkpoints_support(config, checkpoint)
     agent = RainbowAgent(config.rainbow, inputs)
     state: dict[str, Any] = {"stage": 0, "stage_steps": 0, "env_steps": 0, "updates": 0, "episodes": 0,
                              "wall_s": 0.0, "best_score": list(NO_SCORE), "first_80_steps": None, "evaluations": []}
-    checkpoint = out / "checkpoint.safetensors"
     if checkpoint.exists():
         tensors, meta = load_tensors(checkpoint, f"monoavoid train-policy --out {out}")
         agent.online.load_state_dict({k[7:]: v for k, v in tensors.items() if k.startswith("online.")})
@@ -284,9 +313,17 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
         if agent.ema is not None:
             tensors.update({f"ema.{k}": v for k, v in agent.ema.state_dict().items()})
         if config.save_replay:
-            # first: a kill between the two leaves a buffer older than the checkpoint, never newer
+            # first: a kill between the two leaves a buffer up to checkpoint_every transitions newer than the
+            # checkpoint (harmless: the resumed run samples those too; it is not bit-identical anyway)
             replay.save(replay_path)
         save_tensors(path, tensors, {"config": asdict(config), "optimizer": opt_meta, "state": state})
+
+    total_steps = sum(steps for _, steps in stages)
+
+    def beta(env_steps: int) -> float:
+        """Importance-sampling exponent, annealed from priority_beta to 1 over the whole schedule."""
+        start = config.rainbow.priority_beta
+        return min(1.0, start + (1.0 - start) * env_steps / total_steps)
 
     def budget_left() -> bool:
         return config.max_steps is None or state["env_steps"] < config.max_steps
@@ -311,7 +348,7 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
                 if len(replay) >= config.learning_starts and (state["env_steps"] + config.envs) % config.train_every \
                         < config.envs:
                     for _ in range(max(1, config.envs // config.train_every)):
-                        stats = agent.learn(replay, beta=min(1.0, 0.4 + 0.6 * state["env_steps"] / 500_000))
+                        stats = agent.learn(replay, beta=beta(state["env_steps"]))
                         state["updates"] += 1
                     if state["updates"] % 200 == 0:
                         writer.add_scalar("losses/loss", stats["loss"], state["env_steps"])
@@ -393,6 +430,8 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
             agent.online.load_state_dict(weights)
             agent.target.load_state_dict(weights)
             agent.reset_ema()
+            # Adam's moments describe the last weights, not these (possibly much earlier) ones: start afresh
+            agent.reset_optimizer()
         state["stage"] += 1
         state["stage_steps"] = 0
         state["best_score"] = list(NO_SCORE)  # each stage keeps its own best

@@ -126,6 +126,37 @@ def test_pickle_round_trip_continues_identically():
         env.close()
 
 
+
+def test_pickling_keeps_the_movers_place_and_the_noise_and_works_before_any_reset():
+    env = StreetCourseEnv(course="noisy-odometry")
+    try:
+        pickle.loads(pickle.dumps(env)).close()  # no course yet: nothing to restore, nothing to fail on
+        env.reset(seed=4)
+        env.step(velocity_action(3.0, 0.0, 0.0))
+        env._props_started_s = [1.5] * len(env._props_started_s)  # as if a person had started crossing
+        clone = pickle.loads(pickle.dumps(env))
+        assert clone._props_started_s == env._props_started_s
+        action = velocity_action(3.0, 0.2, 0.0)
+        assert np.array_equal(env.step(action)[0]["kinematics"], clone.step(action)[0]["kinematics"])  # same noise
+        clone.close()
+    finally:
+        env.close()
+
+
+def test_the_next_unseeded_course_does_not_depend_on_how_long_the_last_episode_flew():
+    def next_course(steps):
+        env = StreetCourseEnv(course="noisy-odometry")  # odometry noise drawn every step
+        try:
+            env.reset(seed=9)
+            for _ in range(steps):
+                env.step(velocity_action(3.0, 0.0, 0.0))
+            env.reset()
+            return env.layout.cars
+        finally:
+            env.close()
+
+    assert next_course(1) == next_course(6)
+
 @pytest.mark.parametrize(
     "action, message",
     [
@@ -253,3 +284,31 @@ def test_vector_depth_estimate_runs_one_batched_call_per_step():
         assert obs["depth_estimate"].shape == (2, 9, 16) and obs["depth"].shape == (2, 9, 16)
     finally:
         envs.close()
+
+
+def test_an_unstabilised_camera_rolls_with_the_drone():
+    from monoavoid.sim.config import CameraConfig, EnvConfig
+
+    env = StreetCourseEnv(EnvConfig(camera=CameraConfig(gimbal_stabilised=False)))
+    try:
+        env.reset(seed=0)
+        renderer = env.renderer
+        renderer.place_front_camera(env.data, np.zeros(3), roll=0.3, pitch=0.0, yaw=0.0)
+        up = env.data.cam_xmat[renderer.front_id].reshape(3, 3)[:, 1]
+        # the body's up after a roll of +0.3 rad about +x (right wing down) tips right (-y), here with the
+        # camera's upward tilt t: (-cos r sin t, -sin r, cos r cos t)
+        t, r = np.radians(env.config.camera.pitch_up_deg), 0.3
+        np.testing.assert_allclose(up, [-np.cos(r) * np.sin(t), -np.sin(r), np.cos(r) * np.cos(t)], atol=1e-6)
+    finally:
+        env.close()
+
+
+def test_gym_make_takes_a_whole_config_and_keeps_the_ids_action_mode():
+    from monoavoid.sim.config import EnvConfig
+
+    for env_id, space in ((PAPER_ENV_ID, gym.spaces.Discrete), (VELOCITY_ENV_ID, gym.spaces.Box)):
+        env = gym.make(env_id, config=EnvConfig())
+        assert isinstance(env.action_space, space)
+        env.close()
+    with pytest.raises(ValueError, match="not both"):
+        StreetCourseEnv(EnvConfig(), course="dense")

@@ -148,7 +148,7 @@ class CameraRenderer:
             side = np.cross(forward, up_hint)
             side /= np.linalg.norm(side)
             up0 = np.cross(side, forward)
-            up_hint = math.cos(roll) * up0 - math.sin(roll) * side
+            up_hint = math.cos(roll) * up0 + math.sin(roll) * side  # roll about +x: right wing down, up tips right
         heading = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         data.cam_xpos[self.front_id] = position + cam.forward_offset_m * heading
         data.cam_xmat[self.front_id] = _camera_frame(forward, up_hint).reshape(-1)

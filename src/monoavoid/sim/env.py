@@ -91,8 +91,10 @@ class StreetCourseEnv(gym.Env):
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, course: str | None = None,
                  **overrides: Any) -> None:
-        if config is not None and (overrides or course is not None):
+        if config is not None and (set(overrides) - {"action_mode"} or course is not None):
             raise ValueError("pass either config=EnvConfig(...) or a course and/or keyword overrides, not both")
+        if config is not None and overrides:  # gym.make(ID, config=...): the registered id's action mode
+            config = config.with_overrides(**overrides)
         if config is None:
             from monoavoid.sim.courses import resolve_course
 
@@ -130,6 +132,9 @@ class StreetCourseEnv(gym.Env):
         self._episode = 0  # counts resets: a snapshot belongs to one episode
         self.contingency_active = False
         self._last_image: np.ndarray | None = None
+        # Odometry noise has its own generator, drawn from the course seed's stream once the layout is drawn: sharing
+        # np_random made the next unseeded reset's course depend on how many steps the last episode flew.
+        self._noise_rng = np.random.default_rng(0)
         self._reset_counters()
 
     # ----------------------------------------------------------------------------------------------- episode
@@ -159,7 +164,8 @@ class StreetCourseEnv(gym.Env):
                   "contingency_active": self.contingency_active, "props_started_s": list(self._props_started_s),
                   "derivatives": [a.copy() for a in (self._prev_velocity, self._prev_rates, self._accel,
                                                      self._angular_accel)],
-                  "rng": self.np_random.bit_generator.state, "last_image": self._last_image}
+                  "rng": self.np_random.bit_generator.state, "noise_rng": self._noise_rng.bit_generator.state,
+                  "last_image": self._last_image}
         return EnvSnapshot(physics, controller, python, self._episode)
 
     def restore(self, snapshot: EnvSnapshot) -> None:
@@ -176,6 +182,7 @@ class StreetCourseEnv(gym.Env):
         self._props_started_s = list(p["props_started_s"])
         self._prev_velocity, self._prev_rates, self._accel, self._angular_accel = (a.copy() for a in p["derivatives"])
         self.np_random.bit_generator.state = p["rng"]
+        self._noise_rng.bit_generator.state = p["noise_rng"]
         self._last_image = p["last_image"]
 
     def set_contingency_active(self, active: bool) -> None:
@@ -197,6 +204,7 @@ class StreetCourseEnv(gym.Env):
             car_lateral_m=options.get("car_lateral_m"),
             car_yaw_deg=options.get("car_yaw_deg"),
         )
+        self._noise_rng = np.random.default_rng(int(self.np_random.integers(2**63)))
         mujoco.mj_resetData(self.model, self.data)
         self._episode += 1
         self._prop_mocaps = apply_layout(self.model, self.data, self.handles, self.layout)
@@ -309,7 +317,7 @@ class StreetCourseEnv(gym.Env):
             [[qpos[1]], qvel[:3], self._accel, [roll, pitch, yaw], qvel[3:6], self._angular_accel]
         )
         if self.config.kinematics_noise_std > 0:
-            vector = vector + self.np_random.normal(0.0, self.config.kinematics_noise_std, vector.shape)
+            vector = vector + self._noise_rng.normal(0.0, self.config.kinematics_noise_std, vector.shape)
         return np.clip(vector, -KINEMATICS_BOUND, KINEMATICS_BOUND).astype(np.float32)
 
     def _place_cameras(self) -> tuple[np.ndarray, float]:
@@ -382,6 +390,9 @@ class StreetCourseEnv(gym.Env):
             "counters": (self.steps, self.nominal_steps, self.outcome, self.contingency_active),
             "derivatives": (self._prev_velocity, self._prev_rates, self._accel, self._angular_accel),
             "controller": dict(vars(self.controller)),
+            "noise_rng": self._noise_rng.bit_generator.state,
+            "props_started_s": list(self._props_started_s),
+            "last_image": self._last_image,
         }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -390,11 +401,15 @@ class StreetCourseEnv(gym.Env):
             self._np_random = np.random.Generator(np.random.PCG64())
             self._np_random.bit_generator.state = state["np_random"]
         self.layout = state["layout"]
-        if self.layout is not None:
+        if self.layout is not None:  # an env pickled before its first reset has no course yet
             self._episode += 1
-        self._prop_mocaps = apply_layout(self.model, self.data, self.handles, self.layout)
-        self._props_started_s = [None] * len(self.layout.props)
-        self._set_fog(self.layout.fog_visibility_m)
+            self._prop_mocaps = apply_layout(self.model, self.data, self.handles, self.layout)
+            # where the movers are in their crossing, not restarted
+            self._props_started_s = list(state.get("props_started_s", [None] * len(self.layout.props)))
+            self._set_fog(self.layout.fog_visibility_m)
+        if "noise_rng" in state:
+            self._noise_rng.bit_generator.state = state["noise_rng"]
+        self._last_image = state.get("last_image")
         mujoco.mj_setState(self.model, self.data, state["sim_state"], mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(self.model, self.data)
         self.steps, self.nominal_steps, self.outcome, self.contingency_active = state["counters"]

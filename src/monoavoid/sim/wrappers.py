@@ -110,14 +110,16 @@ class DepthEstimate(gym.ObservationWrapper):
 class VectorDepthEstimate(gym.vector.VectorObservationWrapper):
     """`DepthEstimate` for a vector env: one estimator call on all envs' images per step (batched inference)."""
 
-    def __init__(self, env: gym.vector.VectorEnv, estimator: DepthEstimator, max_depth_m: float = 30.0) -> None:
+    def __init__(self, env: gym.vector.VectorEnv, estimator: DepthEstimator, max_depth_m: float | None = None) -> None:
         super().__init__(env)
         single = env.single_observation_space
         if not isinstance(single, gym.spaces.Dict) or "image" not in single.spaces or "depth" not in single.spaces:
             raise ValueError("VectorDepthEstimate wraps street-course envs whose observation has 'image' and 'depth'")
         self.estimator = estimator
-        self.max_depth_m = float(max_depth_m)
         depth_space = single.spaces["depth"]
+        # the camera's range, as `DepthEstimate` reads it, unless told: a course with another range clips alike
+        assert isinstance(depth_space, gym.spaces.Box)
+        self.max_depth_m = float(np.max(depth_space.high)) if max_depth_m is None else float(max_depth_m)
         self.single_observation_space = gym.spaces.Dict(
             {**single.spaces, "depth_estimate": gym.spaces.Box(0.0, self.max_depth_m, depth_space.shape, np.float32)}
         )

@@ -249,3 +249,21 @@ def test_non_finite_pinned_cars_are_refused_at_reset():
             env.reset(seed=0, options={"car_yaw_deg": [0, 0, 0, 0, 0, float("inf")]})
     finally:
         env.close()
+
+
+def test_a_sidecar_not_written_with_its_tensors_is_named(tmp_path, caplog):
+    import json
+    import logging
+
+    import torch
+
+    from monoavoid.weights_io import PAIR_KEY, load_tensors, save_tensors
+
+    path = save_tensors(tmp_path / "w.safetensors", {"x": torch.zeros(2)}, {"step": 1})
+    caplog.set_level(logging.WARNING)
+    assert load_tensors(path, "make it")[1]["step"] == 1 and not caplog.records
+    first = json.loads(path.with_suffix(".json").read_text())
+    save_tensors(path, {"x": torch.ones(2)}, {"step": 2})
+    path.with_suffix(".json").write_text(json.dumps(first))  # as if killed between the two writes
+    tensors, sidecar = load_tensors(path, "make it")
+    assert sidecar[PAIR_KEY] == first[PAIR_KEY] and "not written together" in caplog.text

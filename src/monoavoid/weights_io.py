@@ -7,6 +7,7 @@ Checkpoints hold network and optimiser tensors in one safetensors file and count
 from __future__ import annotations
 
 import json
+import logging
 import os
 import subprocess
 from pathlib import Path
@@ -14,6 +15,9 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # torch is imported where tensors are made: the registry and the CLI stay light without it
     import torch
+
+
+log = logging.getLogger(__name__)
 
 
 class WeightsError(RuntimeError):
@@ -60,17 +64,26 @@ def changed_settings(saved: dict[str, Any], current: dict[str, Any], may_change:
     return sorted(k for k in saved.keys() & current.keys() if k not in may_change and saved[k] != current[k])
 
 
+PAIR_KEY = "file_pair_id"
+"""Written into a tensors file's header and its sidecar: the same id says they were written together."""
+
+
 def save_tensors(path: str | Path, tensors: dict[str, torch.Tensor], sidecar: dict[str, Any] | None = None) -> Path:
     """Write `tensors` to `path` (.safetensors) and, if given, `sidecar` to the .json beside it, atomically."""
+    import uuid
+
     from safetensors.torch import save_file
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
+    # The two files are replaced one after the other; a kill between them would pair a sidecar with tensors it
+    # does not describe. Both carry the same id, and `load_tensors` refuses a pair whose ids differ.
+    pair = uuid.uuid4().hex
+    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp), metadata={PAIR_KEY: pair})
     os.chmod(tmp, 0o644)  # safetensors creates the file owner-only; shipped weights must be readable
     if sidecar is not None:
-        atomic_write_text(path.with_suffix(".json"), json.dumps(sidecar, indent=2, sort_keys=True))
+        atomic_write_text(path.with_suffix(".json"), json.dumps({**sidecar, PAIR_KEY: pair}, indent=2, sort_keys=True))
     os.replace(tmp, path)
     return path
 
@@ -96,6 +109,16 @@ def load_tensors(path: str | Path, how_to_make: str) -> tuple[dict[str, torch.Te
         except json.JSONDecodeError as error:
             raise WeightsError(f"sidecar {sidecar_path} is not valid JSON ({error}); "
                                f"remake it with `{how_to_make}`") from error
+        if PAIR_KEY in sidecar:  # files written before the id have none: nothing to compare
+            from safetensors import safe_open
+
+            with safe_open(str(path), "pt") as handle:
+                pair = (handle.metadata() or {}).get(PAIR_KEY)
+            if pair is not None and pair != sidecar[PAIR_KEY]:
+                # told, not refused: refusing would strand a checkpoint whose run can still resume
+                log.warning("%s and its sidecar %s were not written together (a kill between the two writes?): "
+                            "the sidecar may describe other tensors; `%s` remakes both", path, sidecar_path.name,
+                            how_to_make)
     return tensors, sidecar
 
 

@@ -265,5 +265,5 @@ def test_a_sidecar_not_written_with_its_tensors_is_named(tmp_path, caplog):
     first = json.loads(path.with_suffix(".json").read_text())
     save_tensors(path, {"x": torch.ones(2)}, {"step": 2})
     path.with_suffix(".json").write_text(json.dumps(first))  # as if killed between the two writes
-    tensors, sidecar = load_tensors(path, "make it")
+    _, sidecar = load_tensors(path, "make it")
     assert sidecar[PAIR_KEY] == first[PAIR_KEY] and "not written together" in caplog.text

@@ -67,3 +67,10 @@ def test_the_safety_layer_flies_the_hybrid_it_will_guard(tmp_path):
         CollectCollisionConfig(pilot="rl", threshold=0.3)
     with pytest.raises(ValueError, match="A\\* systems"):
         SafetyRoundsConfig(system="hybrid-expert", astar_backups=1)
+
+
+def test_the_hybrid_options_default_as_the_system_does():
+    from monoavoid.system.systems import HybridOptions, SystemConfig
+
+    system = SystemConfig()
+    assert HybridOptions().hybrid_options() == {name: getattr(system, name) for name in HybridOptions().hybrid_options()}

@@ -13,7 +13,7 @@ import json
 import logging
 import os
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +26,7 @@ from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.sim.rollout import rollout
 from monoavoid.sim.wrappers import depth_key
 from monoavoid.system.closed_loop import fly_hybrid_and_record
-from monoavoid.system.systems import DEPTHS, HYBRID_OPTIONS, SystemConfig, depth_weights_for, make_system
+from monoavoid.system.systems import DEPTHS, HYBRID_OPTIONS, HybridOptions, SystemConfig, depth_weights_for, make_system
 from monoavoid.system.workers import check_backend, run_tasks
 from monoavoid.weights_io import changed_digests, weights_digests
 
@@ -38,7 +38,9 @@ HYBRIDS = ("hybrid-expert", "hybrid-astar", "expert-only")
 
 
 @dataclass(frozen=True)
-class CollectCollisionConfig:
+class CollectCollisionConfig(HybridOptions):
+    """The hybrid's options (`HybridOptions`) apply with `hybrid` only: the hybrid flown is the one to be guarded."""
+
     pilot: str = "rl"
     """"rl" (the shipped Rainbow policy for the depth mode) or "straight" (3 m/s forward)."""
     episodes: int = 1000
@@ -68,12 +70,6 @@ class CollectCollisionConfig:
     """With counterfactual labels: of each activation's contingency-flown steps, fly every k-th only (the first
     always; the steps before a hand-over share its flight anyway); the others are left out of training
     (system/closed_loop.py)."""
-    expert: str = "improved"
-    """With a hybrid, as in SystemConfig (`HYBRID_OPTIONS`): the hybrid flown is the one to be guarded."""
-    astar: str = "paper"
-    astar_backups: int = 0
-    threshold: float = 0.5
-    handback_cap: int | None = None
 
     def __post_init__(self) -> None:
         check_backend(self.backend, self.address)
@@ -83,7 +79,7 @@ class CollectCollisionConfig:
             object.__setattr__(self, "pilot", SystemConfig(system=self.hybrid).nominal)
         elif self.counterfactual or self.collision_weights is not None:
             raise ValueError("counterfactual labels and collision_weights need a hybrid to fly (--system)")
-        elif _options(self) != _default_options():
+        elif self.hybrid_options() != HybridOptions().hybrid_options():
             raise ValueError(f"{', '.join(HYBRID_OPTIONS)} set how a hybrid flies: they need --system")
         if self.pilot not in PILOTS:
             raise ValueError(f"pilot must be one of {', '.join(PILOTS)}, got {self.pilot!r}")
@@ -103,18 +99,9 @@ class CollectCollisionConfig:
         if self.hybrid is not None:
             return SystemConfig(system=self.hybrid, depth=self.depth, policy_weights=self.policy_weights,
                                 depth_weights=self.depth_weights, collision_weights=self.collision_weights,
-                                course=self.course, **_options(self))
+                                course=self.course, **self.hybrid_options())
         return SystemConfig(system=self.pilot, depth=self.depth, policy_weights=self.policy_weights,
                             depth_weights=self.depth_weights, course=self.course)
-
-
-def _options(config: Any) -> dict[str, Any]:
-    """The hybrid's flying options (`HYBRID_OPTIONS`) of a collection or rounds config."""
-    return {name: getattr(config, name) for name in HYBRID_OPTIONS}
-
-
-def _default_options() -> dict[str, Any]:
-    return {f.name: f.default for f in fields(CollectCollisionConfig) if f.name in HYBRID_OPTIONS}
 
 
 def fly_and_record(env: Any, pilot: Any, seed: int, key: str) -> dict[str, np.ndarray]:
@@ -196,7 +183,7 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
                              "since (retrained at the same path); collect into a new folder")
         previous.setdefault("config", {}).setdefault("course", "paper")  # older folders flew the paper's course
         for key, before in (("hybrid", None), ("collision_weights", None), ("counterfactual", False),
-                            ("label_every", 1), *_default_options().items()):
+                            ("label_every", 1), *HybridOptions().hybrid_options().items()):
             previous["config"].setdefault(key, before)  # older folders: the pilot alone, a hybrid at its defaults
         for key in ("pilot", "seed", "depth", "episodes_per_shard", "policy_weights", "depth_weights", "course",
                     "hybrid", "collision_weights", "counterfactual", "label_every", *HYBRID_OPTIONS):

@@ -26,7 +26,7 @@ from monoavoid.registry import DEFAULT_PREDICTOR, weights_path
 from monoavoid.safety.training import TrainCollisionConfig, train_collision
 from monoavoid.system.collect_collision import HYBRIDS, CollectCollisionConfig, collect_collision
 from monoavoid.system.evaluation import EvaluateConfig, evaluate
-from monoavoid.system.systems import HYBRID_OPTIONS, SystemConfig
+from monoavoid.system.systems import HybridOptions, SystemConfig
 from monoavoid.system.workers import check_backend
 from monoavoid.weights_io import atomic_write_text, git_revision
 
@@ -38,7 +38,10 @@ VALIDATION_SEED = 7_000_000
 
 
 @dataclass(frozen=True)
-class SafetyRoundsConfig:
+class SafetyRoundsConfig(HybridOptions):
+    """How the hybrid flies (`HybridOptions`): the rounds collect and validate with the hybrid the predictor will
+    guard."""
+
     system: str = "hybrid-expert"
     rounds: int = 2
     episodes: int = 1000
@@ -67,13 +70,6 @@ class SafetyRoundsConfig:
     workers: int = 2
     backend: str = "local"
     address: str | None = None
-    expert: str = "improved"
-    """How the hybrid flies (`HYBRID_OPTIONS`, as in SystemConfig): the rounds collect and validate with the
-    hybrid the predictor will guard."""
-    astar: str = "paper"
-    astar_backups: int = 0
-    threshold: float = 0.5
-    handback_cap: int | None = None
 
     def __post_init__(self) -> None:
         check_backend(self.backend, self.address)
@@ -92,7 +88,7 @@ class SafetyRoundsConfig:
 def _hybrid(config: SafetyRoundsConfig, weights: str | None = None) -> SystemConfig:
     """The hybrid the rounds fly, guarded by `weights`."""
     return SystemConfig(system=config.system, depth=config.depth, collision_weights=weights, course=config.course,
-                        **{name: getattr(config, name) for name in HYBRID_OPTIONS})
+                        **config.hybrid_options())
 
 
 def _training_config(config: SafetyRoundsConfig, data: tuple[str, ...], out_dir: str) -> TrainCollisionConfig:
@@ -143,7 +139,7 @@ def train_safety(config: SafetyRoundsConfig, progress: Callable[[str], None] | N
             label_every=config.label_every, episodes=config.episodes, seed=config.seed + (k - 1) * config.episodes,
             out_dir=str(folder),
             depth=config.depth, course=config.course, workers=config.workers, backend=config.backend,
-            address=config.address, **{name: getattr(config, name) for name in HYBRID_OPTIONS}))
+            address=config.address, **config.hybrid_options()))
         data.append(str(folder))
         run = out / f"train_round{k}"
         say(f"round {k}: training on {len(data)} folders into {run}")

@@ -7,7 +7,7 @@ map. The CLI, evaluation workers, data collectors, the demo and the tests all bu
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from monoavoid.contingency.astar import AStarPlanner
@@ -30,9 +30,24 @@ TRIGGERS = ("learned", "corridor")
 DEPTHS = ("estimated", "true")
 EXPERTS = ("paper", "improved", "remembering")
 ASTARS = ("paper", "improved")
-HYBRID_OPTIONS = ("expert", "astar", "astar_backups", "threshold", "handback_cap")
-"""The SystemConfig fields, weights apart, that change how a hybrid flies: a safety layer's data and validation
-fly the hybrid with the same ones as the hybrid it will guard."""
+
+
+@dataclass(frozen=True)
+class HybridOptions:
+    """How a hybrid flies, weights apart (SystemConfig's fields of the same names and defaults): the safety
+    layer's data and validation configs carry them, to fly the hybrid their predictor will guard."""
+
+    expert: str = "improved"
+    astar: str = "paper"
+    astar_backups: int = 0
+    threshold: float = 0.5
+    handback_cap: int | None = None
+
+    def hybrid_options(self) -> dict[str, Any]:
+        return {name: getattr(self, name) for name in HYBRID_OPTIONS}
+
+
+HYBRID_OPTIONS = tuple(f.name for f in fields(HybridOptions))
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -267,3 +268,23 @@ def test_a_sidecar_not_written_with_its_tensors_is_named(tmp_path, caplog):
     path.with_suffix(".json").write_text(json.dumps(first))  # as if killed between the two writes
     _, sidecar = load_tensors(path, "make it")
     assert sidecar[PAIR_KEY] == first[PAIR_KEY] and "not written together" in caplog.text
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["evaluate", "--system", "rl", "--threshold", "0.3"], "--threshold is for the systems that hand over"),
+    (["evaluate", "--system", "hybrid-astar", "--expert", "paper"], "--expert is for hybrid-expert"),
+    (["evaluate", "--system", "expert-only", "--policy-weights", "x"], "--policy-weights is for the systems"),
+    (["evaluate", "--system", "rl", "--depth", "true", "--depth-weights", "depth_mix"], "nothing reads it"),
+    (["evaluate-suite", "--system", "rl", "--course", "dense"], "pass --courses"),
+    (["collect-collision", "--pilot", "straight", "--system", "hybrid-expert"], "leave --pilot out"),
+    (["collect-depth", "--workers", "0"], "--workers must be >= 1"),
+    (["train-policy", "--eval-every", "0"], "--eval-every must be >= 1"),
+    (["eval-collision", "--threshold", "2"], "--threshold must lie in"),
+    (["suite-table", "/nonexistent:rl"], "no rl_\\*.csv in /nonexistent"),
+    (["export-policy", "--snapshot", "x", "--eval-json", "/nonexistent.json"], "--eval-json /nonexistent.json"),
+])
+def test_flags_that_change_nothing_or_cannot_work_are_refused_before_any_work(argv, message, tmp_path, capsys):
+    from monoavoid.cli import main
+
+    assert main([*argv, *(["--out", str(tmp_path / "out")] if argv[0] in ("collect-depth", "train-policy") else [])]) == 2
+    assert re.search(message, capsys.readouterr().err)

@@ -46,6 +46,8 @@ def _collect_depth(args: argparse.Namespace) -> int:
 
     config = CollectConfig(frames=args.frames, seed=args.seed, out_dir=args.out, course=args.course)
     check_backend(args.backend, args.address)
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
     with tqdm(total=config.frames, unit="frame", desc="collect-depth") as bar:
         def progress(done: int, total: int) -> None:
             bar.n = done
@@ -120,6 +122,9 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _evaluate_suite(args: argparse.Namespace) -> int:
     from monoavoid.system.suite import SuiteConfig, evaluate_suite
 
+    if args.course != "paper":
+        raise ValueError(f"--course {args.course} is not used by evaluate-suite: pass --courses NAME ... (the first "
+                         "is the reference)")
     config = SuiteConfig(system=_system_config(args), episodes=args.episodes, seed=args.seed, workers=args.workers,
                          out_dir=args.out, courses=tuple(args.courses), backend=args.backend, address=args.address)
     result = evaluate_suite(config, progress=print)
@@ -131,8 +136,11 @@ def _evaluate_suite(args: argparse.Namespace) -> int:
 def _suite_table(args: argparse.Namespace) -> int:
     from monoavoid.system.suite import SuiteRun, compare_suites
 
-    table = compare_suites([SuiteRun.parse(text) for text in args.runs], tuple(args.courses),
-                           tuple(args.versus) if args.versus else None)
+    runs = [SuiteRun.parse(text) for text in args.runs]
+    for run in runs:
+        if not any(Path(run.out_dir).glob(f"{run.system}_*.csv")):
+            raise ValueError(f"no {run.system}_*.csv in {run.out_dir}: is it an evaluate-suite --out of {run.system}?")
+    table = compare_suites(runs, tuple(args.courses), tuple(args.versus) if args.versus else None)
     if args.out:
         from monoavoid.weights_io import atomic_write_text
 
@@ -181,8 +189,14 @@ def _collect_collision(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
+    from monoavoid.system.systems import SystemConfig
 
-    config = CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed, out_dir=args.out,
+    pilot = SystemConfig(system=args.system).nominal if args.system else (args.pilot or "rl")
+    if args.system and args.pilot and args.pilot != pilot:
+        raise ValueError(f"--pilot {args.pilot} with --system {args.system}: that hybrid's pilot is {pilot}; leave "
+                         "--pilot out")
+    config = CollectCollisionConfig(pilot=pilot, episodes=args.episodes, seed=args.seed,
+                                    out_dir=args.out or f"data/collision_{pilot}",
                                     depth=args.depth, workers=args.workers, policy_weights=args.policy_weights,
                                     depth_weights=args.depth_weights, course=args.course, backend=args.backend,
                                     address=args.address, hybrid=args.system, collision_weights=args.collision_weights,
@@ -206,8 +220,8 @@ def _history(text: str) -> tuple[int, ...]:
     try:
         return tuple(int(part) for part in text.split(","))
     except ValueError:
-        raise SystemExit(f"--history: expected steps before the current frame, comma-separated (e.g. 10,20) "
-                         f"or 'none', got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected steps before the current frame, comma-separated (e.g. 10,20) "
+                                         f"or 'none', got {text!r}") from None
 
 
 def _train_collision(args: argparse.Namespace) -> int:
@@ -215,7 +229,7 @@ def _train_collision(args: argparse.Namespace) -> int:
 
     config = TrainCollisionConfig(data=tuple(args.data), train_only=tuple(args.train_only or ()), out_dir=args.out,
                                   batches=args.batches, lr=args.lr, seed=args.seed, eval_every=args.eval_every,
-                                  history=_history(args.history), select_by=args.select_by, batch_size=args.batch_size,
+                                  history=args.history, select_by=args.select_by, batch_size=args.batch_size,
                                   members=args.members, ema=args.ema, labels=args.labels,
                                   counterfactual=args.counterfactual)
     summary = train_collision(config, progress=print)
@@ -236,8 +250,12 @@ def _eval_collision(args: argparse.Namespace) -> int:
         from monoavoid.figures import check_figure_path
 
         check_figure_path(args.figure, "--figure")
-    data_dirs = args.data or [f"out/collision_eval_{args.pilot}_{args.seed}"]
-    if len(data_dirs) == 1 and not any(Path(data_dirs[0]).glob("shard_*.npz")):
+    if not 0.0 <= args.threshold <= 1.0:
+        raise ValueError(f"--threshold must lie in [0, 1], got {args.threshold}")
+    data_dirs = args.data or [f"out/collision_eval_{args.pilot}_{Path(args.course).stem}_{args.seed}"]
+    # The default folder always goes through the collector, which resumes it and refuses one collected with other
+    # settings (it was reused whatever --course or --episodes said); a folder of one's own is read as it is.
+    if args.data is None or (len(data_dirs) == 1 and not any(Path(data_dirs[0]).glob("shard_*.npz"))):
         collect_collision(CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed,
                                                  out_dir=data_dirs[0], workers=args.workers, course=args.course))
     weights = args.weights or DEFAULT_PREDICTOR[args.pilot]
@@ -261,16 +279,25 @@ def _eval_collision(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_json(path: str, flag: str) -> dict:
+    if not Path(path).is_file():
+        raise ValueError(f"{flag} {path}: no such file")
+    try:
+        return json.loads(Path(path).read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{flag} {path}: not JSON ({error})") from None
+
+
 def _export_policy(args: argparse.Namespace) -> int:
     from monoavoid.policy.training import export_policy, export_snapshot
     from monoavoid.system.select_policy import ship_verdict
 
-    evaluation = json.loads(Path(args.eval_json).read_text()) if args.eval_json else None
+    evaluation = _read_json(args.eval_json, "--eval-json") if args.eval_json else None
     if evaluation is not None:
         # the written rule, said aloud; exporting elsewhere than the shipped place stays the user's choice
         print("ship rule (docs/policy.md, Selection): " + ship_verdict(evaluation)[1])
     if args.snapshot:
-        selection = json.loads(Path(args.selection).read_text()) if args.selection else None
+        selection = _read_json(args.selection, "--selection") if args.selection else None
         print(export_snapshot(args.snapshot, args.dest, selection, evaluation))
     else:
         print(export_policy(args.run, args.stage, args.dest, evaluation))
@@ -405,9 +432,38 @@ def _hybrid_options(args: argparse.Namespace) -> dict:
             "threshold": args.threshold, "handback_cap": args.handback_cap}
 
 
+def _refuse_flags_the_system_ignores(args: argparse.Namespace) -> None:
+    """A flag that changes nothing for the system asked for is refused, naming who takes it (it used to be
+    ignored in silence: `--threshold 0.3 --system rl` flew plain rl)."""
+    alone = args.system in ("rl", "straight", "dodge")
+    given = {"--expert": args.expert != "improved", "--astar": args.astar != "paper",
+             "--threshold": args.threshold != 0.5, "--collision-weights": args.collision_weights is not None,
+             "--trigger": args.trigger != "learned", "--trigger-range": args.trigger_range != 8.0}
+    if alone:
+        for flag, set_ in given.items():
+            if set_:
+                raise ValueError(f"{flag} is for the systems that hand over (hybrid-expert, hybrid-astar, expert-only, "
+                                 f"astar-only); {args.system} flies alone")
+    if args.expert != "improved" and args.system in ("hybrid-astar", "astar-only"):
+        raise ValueError(f"--expert is for hybrid-expert and expert-only; {args.system}'s contingency is A* (--astar)")
+    if args.astar != "paper" and args.system in ("hybrid-expert", "expert-only"):
+        raise ValueError(f"--astar is for hybrid-astar and astar-only; {args.system}'s contingency is the expert")
+    if args.trigger == "corridor" and (given["--threshold"] or given["--collision-weights"]):
+        raise ValueError("--threshold and --collision-weights set the learned trigger; --trigger corridor uses "
+                         "--trigger-range")
+    if args.trigger != "corridor" and given["--trigger-range"]:
+        raise ValueError("--trigger-range is for --trigger corridor")
+    if args.policy_weights is not None and args.system not in ("rl", "hybrid-expert", "hybrid-astar"):
+        raise ValueError(f"--policy-weights is for the systems with the RL pilot (rl, hybrid-expert, hybrid-astar); "
+                         f"{args.system} flies none")
+    if args.depth_weights is not None and args.depth == "true":
+        raise ValueError("--depth-weights sets the depth CNN; with --depth true nothing reads it")
+
+
 def _system_config(args: argparse.Namespace):
     from monoavoid.system.systems import SystemConfig
 
+    _refuse_flags_the_system_ignores(args)
     return SystemConfig(system=args.system, depth=args.depth, trigger=args.trigger, trigger_range_m=args.trigger_range,
                         depth_weights=args.depth_weights, policy_weights=args.policy_weights,
                         collision_weights=args.collision_weights, course=args.course, **_hybrid_options(args))
@@ -471,7 +527,7 @@ def _train_safety(args: argparse.Namespace) -> int:
                                 val_episodes=args.val_episodes, open_loop_data=tuple(args.open_loop_data),
                                 initial_weights=args.initial_weights, depth=args.depth, course=args.course,
                                 counterfactual=not args.observed_only, label_every=args.label_every,
-                                history=_history(args.history), ema=args.ema, batches=args.batches, out_dir=args.out,
+                                history=args.history, ema=args.ema, batches=args.batches, out_dir=args.out,
                                 workers=args.workers, backend=args.backend, address=args.address,
                                 **_hybrid_options(args))
     report = train_safety(config, progress=print)
@@ -505,7 +561,7 @@ def _add_train_safety(sub) -> None:
     safety.add_argument("--observed-only", action="store_true",
                         help="no counterfactual labels: observed outcomes only (DAgger-style)")
     _add_label_every_flag(safety)
-    safety.add_argument("--history", default="none",
+    safety.add_argument("--history", default="none", type=_history,
                         help="the predictor's earlier frames, in steps back (e.g. 10,20); 'none': the paper's one")
     safety.add_argument("--ema", type=float, default=0.0,
                         help="keep and validate a moving average of the weights with this decay per batch (0: off)")
@@ -678,10 +734,12 @@ def _add_policy_commands(sub) -> None:
 def _add_collision_commands(sub) -> None:
     collect = sub.add_parser("collect-collision",
                              help="fly a pilot without predictor; store features, actions, collisions")
-    collect.add_argument("--pilot", choices=["rl", "straight"], default="rl")
+    collect.add_argument("--pilot", choices=["rl", "straight"], default=None,
+                         help="the pilot flying alone (default rl); with --system, the hybrid's own (rl, or straight "
+                              "for expert-only), so leave it out")
     collect.add_argument("--episodes", type=int, default=1000)
     collect.add_argument("--seed", type=int, default=0, help="episode i flies course seed S + i")
-    collect.add_argument("--out", default="data/collision_rl")
+    collect.add_argument("--out", help="default: data/collision_PILOT")
     _add_depth_flags(collect)
     _add_workers_flags(collect)
     collect.add_argument("--policy-weights", help="Rainbow weights for --pilot rl (name or path; default: shipped)")
@@ -709,7 +767,7 @@ def _add_collision_commands(sub) -> None:
     train_c.add_argument("--eval-every", type=int, default=1_000)
     train_c.add_argument("--select-by", choices=["protocol_f1", "average_precision"], default="protocol_f1",
                          help="validation figure that keeps the best checkpoint")
-    train_c.add_argument("--history", default="none",
+    train_c.add_argument("--history", default="none", type=_history,
                          help="earlier frames to read too, in steps back (e.g. 10,20); "
                               "'none': the paper's single-frame net")
     train_c.add_argument("--batch-size", type=int, default=64, help="frames per batch (25 %% of them positive)")
@@ -735,7 +793,8 @@ def _add_collision_commands(sub) -> None:
                         help="fresh course seeds S..S+episodes-1, and the batch sampling seed")
     eval_c.add_argument("--episodes", type=int, default=200)
     eval_c.add_argument("--data", nargs="+", help="collect-collision folders of fresh episodes (one empty folder: "
-                        "--episodes are collected into it first)")
+                        "--episodes are collected into it first; default: out/collision_eval_PILOT_COURSE_SEED, "
+                        "collected or resumed with these settings)")
     eval_c.add_argument("--weights",
                         help="predictor weights, a registered name or a path (default: shipped for --pilot)")
     eval_c.add_argument("--batches", type=int, default=25_000)

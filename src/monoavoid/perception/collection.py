@@ -60,6 +60,9 @@ class CollectConfig:
                              f"clip_every={self.clip_every}")
         if self.val_every < 2:
             raise ValueError(f"val_every must be >= 2, got {self.val_every}")
+        from monoavoid.sim.courses import course_path
+
+        course_path(self.course)  # a missing course is refused here, before any worker starts
 
 
 class WeavingPilot:

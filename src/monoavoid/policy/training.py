@@ -105,6 +105,14 @@ class TrainPolicyConfig:
             raise ValueError(f"depth must be 'true' or 'estimated', got {self.depth!r}")
         if self.envs < 1:
             raise ValueError(f"envs must be >= 1, got {self.envs}")
+        for name in ("eval_every", "eval_episodes", "checkpoint_every", "train_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"--steps must be >= 1, got {self.max_steps}")
+        from monoavoid.sim.courses import course_path
+
+        course_path(self.course)  # refused here, not in a spawned worker
 
 
 class _DropImage(gym.ObservationWrapper):

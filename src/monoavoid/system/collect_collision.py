@@ -23,6 +23,7 @@ from monoavoid.features import feature_vector
 from monoavoid.registry import DEFAULT_POLICY, DEFAULT_PREDICTOR, weights_path
 from monoavoid.safety.data import load_collision_data, shard_name, shard_ok
 from monoavoid.sim.actions import nearest_paper_action
+from monoavoid.sim.courses import course_path
 from monoavoid.sim.rollout import rollout
 from monoavoid.sim.wrappers import depth_key
 from monoavoid.system.closed_loop import fly_hybrid_and_record
@@ -73,6 +74,7 @@ class CollectCollisionConfig(HybridOptions):
 
     def __post_init__(self) -> None:
         check_backend(self.backend, self.address)
+        course_path(self.course)  # a missing course is refused before any folder or manifest is written
         if self.hybrid is not None:
             if self.hybrid not in HYBRIDS:
                 raise ValueError(f"hybrid must be one of {', '.join(HYBRIDS)}, got {self.hybrid!r}")

@@ -733,7 +733,8 @@ def _add_policy_commands(sub) -> None:
 
 def _add_collision_commands(sub) -> None:
     collect = sub.add_parser("collect-collision",
-                             help="fly a pilot without predictor; store features, actions, collisions")
+                             help="fly a pilot alone, or a hybrid guarded by its predictor (--system); store what "
+                                  "the predictor learns from")
     collect.add_argument("--pilot", choices=["rl", "straight"], default=None,
                          help="the pilot flying alone (default rl); with --system, the hybrid's own (rl, or straight "
                               "for expert-only), so leave it out")

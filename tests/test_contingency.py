@@ -151,6 +151,12 @@ def test_blocked_goal_and_wall_to_wall():
     assert plan.status == "no_path" and len(plan.squares) == 1
 
 
+
+def test_astar_plans_from_a_reading_past_the_track_edge():
+    # A noisy odometry reading 2 cm past the edge still plans (it raised IndexError).
+    path, _ = plan_path([], 5.02, 0.0, 5.0)
+    assert path is not None
+
 def test_astar_option_tries_right_left_then_backs_up_and_hands_back():
     planner = AStarPlanner()
     wall = depth_map(range(16), distance=3.0)

@@ -128,6 +128,8 @@ def plan_path(squares: list[Square], origin_y_m: float, heading_rad: float, trac
     """Procedure D: the shortest 8-connected 1 m path from (0, origin_y) past the far edge of the rectangle.
 
     Returns (waypoints (k, 2) or None, rectangle depth)."""
+    # a noisy odometry reading can put the drone past the edge: plan from just inside it
+    origin_y_m = float(np.clip(origin_y_m, -track_half_width_m + 1e-6, track_half_width_m - 1e-6))
     far = max([min_depth_m] + [float(sq.corners[:, 0].max()) for sq in squares])
     depth = math.ceil(far)
     # Whole-metre offsets from the drone that stay on the track: y = origin + j in [-half width, +half width].
@@ -381,6 +383,8 @@ class AStarPlanner:
         if self.stage is Stage.STOPPING:
             if speed(obs) > STOPPED_MPS and self.steps < MAX_STOP_STEPS:
                 return hold_still()
+            # The heading at the stop, as the appendix reads. Known (docs/contingency.md, "Found, not yet
+            # changed"): after an activation cut short mid-turn this is not the street's heading.
             self.home_yaw = yaw
             self.stage = Stage.PLAN
         if self.stage is Stage.BACKUP:

@@ -238,3 +238,22 @@ def test_sampling_never_returns_a_slot_past_the_stored_transitions():
     replay.tree.find = lambda mass: np.full(len(mass), 999)
     index, weights = replay.sample(8, 0.4)
     assert (index == 2).all() and np.isfinite(weights).all()
+
+
+def test_a_resumed_older_run_keeps_its_stage_optimiser_and_beta_and_a_fine_tune_its_support(tmp_path):
+    import json
+
+    from monoavoid.policy.training import TrainPolicyConfig, _with_the_checkpoints_support
+
+    checkpoint = tmp_path / "checkpoint.safetensors"
+    checkpoint.write_bytes(b"")
+    checkpoint.with_suffix(".json").write_text(json.dumps({"config": {"rainbow": {"v_min": -25.0, "seed": 0}}}))
+    resumed = _with_the_checkpoints_support(TrainPolicyConfig(penalty_schedule="20:1000,40:1000"), checkpoint)
+    assert not resumed.fresh_optimizer_per_stage and not resumed.beta_over_schedule
+    assert TrainPolicyConfig().fresh_optimizer_per_stage and TrainPolicyConfig().beta_over_schedule
+    init = tmp_path / "shipped.safetensors"
+    init.with_suffix(".json").write_text(json.dumps({"config": {"rainbow": {"v_min": -25.0, "v_max": 35.0,
+                                                                            "atoms": 51, "seed": 0}}}))
+    fine_tune = TrainPolicyConfig(penalty_schedule="40:1000", init_weights=str(init), seed=2)
+    adopted = _with_the_checkpoints_support(fine_tune, tmp_path / "none" / "checkpoint.safetensors")
+    assert (adopted.rainbow.v_min, adopted.rainbow.seed) == (-25.0, 2)  # the network's support, the run's seed

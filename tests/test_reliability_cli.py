@@ -278,7 +278,7 @@ def test_a_sidecar_not_written_with_its_tensors_is_named(tmp_path, caplog):
     (["evaluate-suite", "--system", "rl", "--course", "dense"], "pass --courses"),
     (["collect-collision", "--pilot", "straight", "--system", "hybrid-expert"], "leave --pilot out"),
     (["collect-depth", "--workers", "0"], "--workers must be >= 1"),
-    (["train-policy", "--eval-every", "0"], "--eval-every must be >= 1"),
+    (["train-policy", "--eval-every", "0"], "eval_every must be >= 1"),
     (["eval-collision", "--threshold", "2"], "--threshold must lie in"),
     (["suite-table", "/nonexistent:rl"], "no rl_\\*.csv in /nonexistent"),
     (["export-policy", "--snapshot", "x", "--eval-json", "/nonexistent.json"], "--eval-json /nonexistent.json"),

@@ -252,7 +252,8 @@ def _eval_collision(args: argparse.Namespace) -> int:
         check_figure_path(args.figure, "--figure")
     if not 0.0 <= args.threshold <= 1.0:
         raise ValueError(f"--threshold must lie in [0, 1], got {args.threshold}")
-    data_dirs = args.data or [f"out/collision_eval_{args.pilot}_{Path(args.course).stem}_{args.seed}"]
+    course = "" if args.course == "paper" else f"{Path(args.course).stem}_"  # the paper's: the folder name of before
+    data_dirs = args.data or [f"out/collision_eval_{args.pilot}_{course}{args.seed}"]
     # The default folder always goes through the collector, which resumes it and refuses one collected with other
     # settings (it was reused whatever --course or --episodes said); a folder of one's own is read as it is.
     if args.data is None or (len(data_dirs) == 1 and not any(Path(data_dirs[0]).glob("shard_*.npz"))):
@@ -439,8 +440,10 @@ def _refuse_flags_the_system_ignores(args: argparse.Namespace) -> None:
     given = {"--expert": args.expert != "improved", "--astar": args.astar != "paper",
              "--threshold": args.threshold != 0.5, "--collision-weights": args.collision_weights is not None,
              "--trigger": args.trigger != "learned", "--trigger-range": args.trigger_range != 8.0}
-    if alone:
+    if alone:  # the trigger flags pass: a loop over every system with --trigger corridor is documented
         for flag, set_ in given.items():
+            if flag in ("--trigger", "--trigger-range"):
+                continue
             if set_:
                 raise ValueError(f"{flag} is for the systems that hand over (hybrid-expert, hybrid-astar, expert-only, "
                                  f"astar-only); {args.system} flies alone")
@@ -794,7 +797,7 @@ def _add_collision_commands(sub) -> None:
                         help="fresh course seeds S..S+episodes-1, and the batch sampling seed")
     eval_c.add_argument("--episodes", type=int, default=200)
     eval_c.add_argument("--data", nargs="+", help="collect-collision folders of fresh episodes (one empty folder: "
-                        "--episodes are collected into it first; default: out/collision_eval_PILOT_COURSE_SEED, "
+                        "--episodes are collected into it first; default: out/collision_eval_PILOT_[COURSE_]SEED, "
                         "collected or resumed with these settings)")
     eval_c.add_argument("--weights",
                         help="predictor weights, a registered name or a path (default: shipped for --pilot)")

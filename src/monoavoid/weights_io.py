@@ -32,14 +32,19 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def file_digest(path: str | Path) -> str:
-    """sha256 of a file's bytes: what a resume compares, since a weights file retrained at the same path keeps
-    its name but not what it computes."""
+    """sha256 of what a weights file computes: its tensors' names, dtypes, shapes and bytes, not its header's
+    metadata, so a re-export of the same network compares equal and one retrained at the same path does not."""
     import hashlib
 
+    import torch
+    from safetensors import safe_open
+
     digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
+    with safe_open(str(path), "pt") as handle:
+        for key in sorted(handle.keys()):
+            tensor = handle.get_tensor(key).contiguous()
+            digest.update(f"{key}:{tensor.dtype}:{tuple(tensor.shape)};".encode())
+            digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
     return digest.hexdigest()
 
 
@@ -70,7 +75,7 @@ PAIR_KEY = "file_pair_id"
 
 def save_tensors(path: str | Path, tensors: dict[str, torch.Tensor], sidecar: dict[str, Any] | None = None) -> Path:
     """Write `tensors` to `path` (.safetensors) and, if given, `sidecar` to the .json beside it, atomically."""
-    import uuid
+    import hashlib
 
     from safetensors.torch import save_file
 
@@ -78,8 +83,9 @@ def save_tensors(path: str | Path, tensors: dict[str, torch.Tensor], sidecar: di
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     # The two files are replaced one after the other; a kill between them would pair a sidecar with tensors it
-    # does not describe. Both carry the same id, and `load_tensors` refuses a pair whose ids differ.
-    pair = uuid.uuid4().hex
+    # does not describe. Both carry the same id (the sidecar's own hash: the same pair written again is the same
+    # bytes), and `load_tensors` warns when they differ.
+    pair = hashlib.sha256(json.dumps(sidecar, sort_keys=True, default=str).encode()).hexdigest()[:16]
     save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp), metadata={PAIR_KEY: pair})
     os.chmod(tmp, 0o644)  # safetensors creates the file owner-only; shipped weights must be readable
     if sidecar is not None:

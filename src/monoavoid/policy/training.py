@@ -85,6 +85,12 @@ class TrainPolicyConfig:
     rainbow: RainbowConfig = RainbowConfig()
     course: str = "paper"
     """The course trained on (and greedily evaluated on): a shipped course name or a .toml course file."""
+    fresh_optimizer_per_stage: bool = True
+    """A new curriculum stage starts from the last stage's best policy with a fresh Adam (False: the moments of the
+    last weights, as runs before 2026-12-17 did; a resumed older run keeps that)."""
+    beta_over_schedule: bool = True
+    """Anneal the importance-sampling exponent to 1 over the whole schedule (False: over 500k env steps, as runs
+    before 2026-12-17 did; a resumed older run keeps that)."""
     inputs: str = "paper"
     """What the network reads (`monoavoid.features.POLICY_INPUTS`): "paper", the 160-vector; "track", + the
     distances to the track's edges (for a course family whose track width varies)."""
@@ -107,7 +113,7 @@ class TrainPolicyConfig:
             raise ValueError(f"envs must be >= 1, got {self.envs}")
         for name in ("eval_every", "eval_episodes", "checkpoint_every", "train_every"):
             if getattr(self, name) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ValueError(f"--steps must be >= 1, got {self.max_steps}")
         from monoavoid.sim.courses import course_path
@@ -251,8 +257,22 @@ def _with_the_checkpoints_support(config: TrainPolicyConfig, checkpoint: Path) -
     returns, and every snapshot's sidecar must say so for `RLPilot` to read them right."""
     sidecar = checkpoint.with_suffix(".json")
     if not checkpoint.exists() or not sidecar.exists():
-        return config
-    saved = json.loads(sidecar.read_text()).get("config", {}).get("rainbow", {})
+        if config.init_weights is None:
+            return config
+        # a fine-tune starts from a network whose atoms mean its own support: keep it (not its seed)
+        sidecar = Path(config.init_weights).with_suffix(".json")
+        if not sidecar.exists():
+            return config
+        saved = dict(json.loads(sidecar.read_text()).get("config", {}).get("rainbow", {}), seed=config.seed)
+    else:
+        saved_config = json.loads(sidecar.read_text()).get("config", {})
+        saved = saved_config.get("rainbow", {})
+        # a run started before these were settings goes on as it began
+        legacy: dict[str, Any] = {k: False for k in ("fresh_optimizer_per_stage", "beta_over_schedule")
+                                  if k not in saved_config}
+        if legacy:
+            log.warning("resuming %s with its own stage optimiser and beta schedule (%s)", checkpoint.parent, legacy)
+            config = replace(config, **legacy)
     keep = {k: saved[k] for k in ("v_min", "v_max", "atoms", "seed") if k in saved}
     keep.setdefault("v_min", -25.0)  # checkpoints from before the support followed the schedule
     keep.setdefault("seed", 0)  # ... and before the seed reached torch
@@ -331,7 +351,7 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
     def beta(env_steps: int) -> float:
         """Importance-sampling exponent, annealed from priority_beta to 1 over the whole schedule."""
         start = config.rainbow.priority_beta
-        return min(1.0, start + (1.0 - start) * env_steps / total_steps)
+        return min(1.0, start + (1.0 - start) * env_steps / (total_steps if config.beta_over_schedule else 500_000))
 
     def budget_left() -> bool:
         return config.max_steps is None or state["env_steps"] < config.max_steps
@@ -439,7 +459,8 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
             agent.target.load_state_dict(weights)
             agent.reset_ema()
             # Adam's moments describe the last weights, not these (possibly much earlier) ones: start afresh
-            agent.reset_optimizer()
+            if config.fresh_optimizer_per_stage:
+                agent.reset_optimizer()
         state["stage"] += 1
         state["stage_steps"] = 0
         state["best_score"] = list(NO_SCORE)  # each stage keeps its own best

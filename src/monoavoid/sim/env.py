@@ -204,7 +204,8 @@ class StreetCourseEnv(gym.Env):
             car_lateral_m=options.get("car_lateral_m"),
             car_yaw_deg=options.get("car_yaw_deg"),
         )
-        self._noise_rng = np.random.default_rng(int(self.np_random.integers(2**63)))
+        if self.config.kinematics_noise_std > 0:  # a noise-free course draws nothing more: its stream is as before
+            self._noise_rng = np.random.default_rng(int(self.np_random.integers(2**63)))
         mujoco.mj_resetData(self.model, self.data)
         self._episode += 1
         self._prop_mocaps = apply_layout(self.model, self.data, self.handles, self.layout)

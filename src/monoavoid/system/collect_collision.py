@@ -178,11 +178,6 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
     wanted: dict[str, Any] = {"version": FORMAT_VERSION, "config": resolved, "weights_sha256": digests}
     if path.exists():
         previous = json.loads(path.read_text())
-        retrained = changed_digests(previous.get("weights_sha256"), digests)
-        if retrained:
-            raise ValueError(f"{out} was collected with other {', '.join(retrained)} weights: the file(s) "
-                             f"{', '.join(str(resolved[f'{r}_weights']) for r in retrained)} changed content "
-                             "since (retrained at the same path); collect into a new folder")
         previous.setdefault("config", {}).setdefault("course", "paper")  # older folders flew the paper's course
         for key, before in (("hybrid", None), ("collision_weights", None), ("counterfactual", False),
                             ("label_every", 1), *HybridOptions().hybrid_options().items()):
@@ -193,6 +188,11 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
                 raise ValueError(f"{out} was collected with {key}={previous['config'].get(key)!r}, not "
                                  f"{wanted['config'][key]!r}; resume with the same settings or collect into a new "
                                  "folder")
+        retrained = changed_digests(previous.get("weights_sha256"), digests)
+        if retrained:  # the same paths (checked above), other networks in them
+            raise ValueError(f"{out} was collected with other {', '.join(retrained)} weights: the file(s) "
+                             f"{', '.join(str(resolved[f'{r}_weights']) for r in retrained)} changed content "
+                             "since (retrained at the same path); collect into a new folder")
     tmp = path.with_name(MANIFEST + ".tmp")
     tmp.write_text(json.dumps(wanted, indent=2))
     os.replace(tmp, path)

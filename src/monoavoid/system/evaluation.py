@@ -214,20 +214,22 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
         changed = [f"system.{k}" for k in sorted(wanted["system"])
                    if saved["system"].get(k, defaults.get(k)) != wanted["system"][k]]
         changed += [key for key in ("seed", "course") if saved.get(key) != json.loads(json.dumps(wanted[key]))]
-        if saved.get("git_revision") not in (None, wanted["git_revision"]):
-            # told, not refused: most commits change no flight, and the rows say nothing of the code that flew them
-            log.warning("%s: resuming rows flown at revision %s with revision %s; if the code that flies changed "
-                        "in between, evaluate into a new --csv", csv_path, saved["git_revision"],
-                        wanted["git_revision"])
-        retrained = changed_digests(saved.get("weights_sha256"), wanted["weights_sha256"])
-        if retrained:
-            raise ValueError(f"{csv_path} was flown with other {', '.join(retrained)} weights: the file(s) "
-                             f"{', '.join(str(wanted['system'][f'{r}_weights']) for r in retrained)} changed "
-                             "content since (retrained at the same path); evaluate into a new --csv")
         if changed:
             raise ValueError(f"{csv_path} was flown with other settings ({', '.join(changed)}: "
                              f"{', '.join(f'{_saved_value(saved, k)!r}' for k in changed)}); resume with the same "
                              "settings or evaluate into a new --csv")
+        retrained = changed_digests(saved.get("weights_sha256"), wanted["weights_sha256"])
+        if retrained:  # the same paths (checked above), other networks in them
+            raise ValueError(f"{csv_path} was flown with other {', '.join(retrained)} weights: the file(s) "
+                             f"{', '.join(str(wanted['system'][f'{r}_weights']) for r in retrained)} changed "
+                             "content since (retrained at the same path); evaluate into a new --csv")
+        flown_by = saved.get("git_revisions") or [saved.get("git_revision") or "unrecorded"]
+        if wanted["git_revision"] not in flown_by:
+            # told, not refused: most commits change no flight; every revision that flew rows is kept
+            log.warning("%s: resuming rows flown at revision(s) %s with revision %s; if the code that flies changed "
+                        "in between, evaluate into a new --csv", csv_path, ", ".join(flown_by),
+                        wanted["git_revision"])
+        wanted["git_revisions"] = flown_by + [r for r in [wanted["git_revision"]] if r not in flown_by]
     atomic_write_text(path, json.dumps(wanted, indent=2))
 
 

@@ -193,7 +193,7 @@ def compare_suites(runs: list[SuiteRun], courses: tuple[str, ...] = SUITE,
             cells.append(f"{100 * values.count('completed') / n:.1f} / {100 * values.count('collision') / n:.1f} / "
                          f"{100 * values.count('out_of_bounds') / n:.1f} % ({n})")
         if versus:
-            if versus[0] in table and versus[1] in table:
+            if versus[0] in table and versus[1] in table and shared:
                 change, se = paired_change({s: table[versus[1]][s] for s in shared},
                                            {s: table[versus[0]][s] for s in shared})
                 cells.append(f"{100 * change:+.1f} +- {100 * se:.1f}")

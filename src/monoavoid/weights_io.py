@@ -37,14 +37,17 @@ def file_digest(path: str | Path) -> str:
     import hashlib
 
     import torch
-    from safetensors import safe_open
+    from safetensors import SafetensorError, safe_open
 
     digest = hashlib.sha256()
-    with safe_open(str(path), "pt") as handle:
-        for key in sorted(handle.keys()):
-            tensor = handle.get_tensor(key).contiguous()
-            digest.update(f"{key}:{tensor.dtype}:{tuple(tensor.shape)};".encode())
-            digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    try:
+        with safe_open(str(path), "pt") as handle:
+            for key in sorted(handle.keys()):
+                tensor = handle.get_tensor(key).contiguous()
+                digest.update(f"{key}:{tensor.dtype}:{tuple(tensor.shape)};".encode())
+                digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    except (SafetensorError, OSError, ValueError) as error:  # read before the weights are loaded: name the file
+        raise WeightsError(f"weights file {path} is missing, corrupt or not a safetensors file ({error})") from error
     return digest.hexdigest()
 
 

@@ -42,3 +42,15 @@ def synthetic_collision_shards(folder, episodes=40, seed=0):
     for i in range(0, episodes, 10):
         chunk = parts[i:i + 10]
         np.savez(folder / f"shard_{i // 10:05d}.npz", **{k: np.concatenate([c[k] for c in chunk]) for k in chunk[0]})
+
+
+def retrain_in_place(path):
+    """Other weights at the same path (and a re-export of the same ones: not a retraining)."""
+    from monoavoid.weights_io import file_digest, load_tensors, save_tensors
+
+    tensors, sidecar = load_tensors(path, "test")
+    before = file_digest(path)
+    save_tensors(path, tensors, {**sidecar, "exported_again": True})
+    assert file_digest(path) == before  # the same network, written again with another sidecar
+    save_tensors(path, {k: v + 1 if v.is_floating_point() else v for k, v in tensors.items()}, sidecar)
+    assert file_digest(path) != before

@@ -163,6 +163,7 @@ def test_a_resume_refuses_rows_flown_by_a_weights_file_since_retrained_in_place(
     from monoavoid.registry import weights_path
     from monoavoid.system.evaluation import EvaluateConfig, _check_settings
     from monoavoid.system.systems import SystemConfig
+    from tests.synthetic import retrain_in_place
 
     policy = tmp_path / "policy.safetensors"
     shutil.copy(weights_path("policy"), policy)
@@ -172,21 +173,9 @@ def test_a_resume_refuses_rows_flown_by_a_weights_file_since_retrained_in_place(
     _check_settings(csv_path, config, resuming=True)  # the same file: resumes
     settings = json.loads((tmp_path / "rl.csv.settings.json").read_text())
     assert set(settings["weights_sha256"]) == {"depth", "policy"}
-    _retrain_in_place(policy)
+    retrain_in_place(policy)
     with pytest.raises(ValueError, match="other policy weights"):
         _check_settings(csv_path, config, resuming=True)
     del settings["weights_sha256"]  # settings written before digests were kept: nothing to compare, resumes
     (tmp_path / "rl.csv.settings.json").write_text(json.dumps(settings))
     _check_settings(csv_path, config, resuming=True)
-
-
-def _retrain_in_place(path):
-    """Other weights at the same path (and a re-export of the same ones: not a retraining)."""
-    from monoavoid.weights_io import file_digest, load_tensors, save_tensors
-
-    tensors, sidecar = load_tensors(path, "test")
-    before = file_digest(path)
-    save_tensors(path, tensors, {**sidecar, "exported_again": True})
-    assert file_digest(path) == before  # the same network, written again with another sidecar
-    save_tensors(path, {k: v + 1 if v.is_floating_point() else v for k, v in tensors.items()}, sidecar)
-    assert file_digest(path) != before

@@ -18,7 +18,7 @@ from monoavoid.safety.metrics import (
 from monoavoid.safety.network import CollisionNet
 from monoavoid.sim.actions import PaperAction, nearest_paper_action, paper_action_to_velocity, velocity_action
 from monoavoid.weights_io import load_tensors
-from tests.synthetic import synthetic_collision_shards
+from tests.synthetic import retrain_in_place, synthetic_collision_shards
 
 
 def test_labels_mark_the_ten_steps_before_a_collision():
@@ -368,18 +368,6 @@ def test_a_collection_resume_refuses_a_policy_retrained_in_place(tmp_path):
     (tmp_path / "d").mkdir()
     _check_manifest(tmp_path / "d", config)
     _check_manifest(tmp_path / "d", config)  # unchanged: resumes
-    _retrain_in_place(policy)
+    retrain_in_place(policy)
     with pytest.raises(ValueError, match="other policy weights"):
         _check_manifest(tmp_path / "d", config)
-
-
-def _retrain_in_place(path):
-    """Other weights at the same path (and a re-export of the same ones: not a retraining)."""
-    from monoavoid.weights_io import file_digest, load_tensors, save_tensors
-
-    tensors, sidecar = load_tensors(path, "test")
-    before = file_digest(path)
-    save_tensors(path, tensors, {**sidecar, "exported_again": True})
-    assert file_digest(path) == before  # the same network, written again with another sidecar
-    save_tensors(path, {k: v + 1 if v.is_floating_point() else v for k, v in tensors.items()}, sidecar)
-    assert file_digest(path) != before

@@ -203,7 +203,8 @@ def resolved_settings(config: EvaluateConfig) -> dict:
 def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> None:
     """Keep the settings beside the CSV (`NAME.csv.settings.json`); refuse to resume rows flown otherwise."""
     path = csv_path.with_name(csv_path.name + ".settings.json")
-    wanted = {**resolved_settings(config), "git_revision": git_revision()}
+    revision = git_revision()
+    wanted = {**resolved_settings(config), "git_revisions": [revision]}
     if resuming:
         if not path.exists():
             raise ValueError(f"{csv_path} holds rows but no {path.name}, so what flew them is unknown; "
@@ -223,13 +224,12 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
             raise ValueError(f"{csv_path} was flown with other {', '.join(retrained)} weights: the file(s) "
                              f"{', '.join(str(wanted['system'][f'{r}_weights']) for r in retrained)} changed "
                              "content since (retrained at the same path); evaluate into a new --csv")
-        flown_by = saved.get("git_revisions") or [saved.get("git_revision") or "unrecorded"]
-        if wanted["git_revision"] not in flown_by:
-            # told, not refused: most commits change no flight; every revision that flew rows is kept
+        # every revision that flew rows is kept; told, not refused: most commits change no flight
+        flown_by = saved.get("git_revisions") or ["unrecorded"]
+        if revision not in flown_by:
             log.warning("%s: resuming rows flown at revision(s) %s with revision %s; if the code that flies changed "
-                        "in between, evaluate into a new --csv", csv_path, ", ".join(flown_by),
-                        wanted["git_revision"])
-        wanted["git_revisions"] = flown_by + [r for r in [wanted["git_revision"]] if r not in flown_by]
+                        "in between, evaluate into a new --csv", csv_path, ", ".join(flown_by), revision)
+        wanted["git_revisions"] = flown_by + [r for r in [revision] if r not in flown_by]
     atomic_write_text(path, json.dumps(wanted, indent=2))
 
 

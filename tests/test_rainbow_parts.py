@@ -207,15 +207,15 @@ def test_the_return_support_covers_the_schedules_largest_penalty_and_the_seed_re
 def test_a_resumed_run_keeps_the_support_and_seed_it_was_started_with(tmp_path):
     import json
 
-    from monoavoid.policy.training import TrainPolicyConfig, _with_the_checkpoints_support
+    from monoavoid.policy.training import TrainPolicyConfig, _as_the_network_began
 
     config = TrainPolicyConfig(penalty_schedule="20:1000,40:1000", seed=1, out_dir=str(tmp_path))
     checkpoint = tmp_path / "checkpoint.safetensors"
-    assert _with_the_checkpoints_support(config, checkpoint) is config  # nothing to resume
+    assert _as_the_network_began(config, checkpoint) is config  # nothing to resume
     checkpoint.write_bytes(b"")
     old = {"config": {"rainbow": {"v_max": 35.0, "atoms": 51}}}  # from before v_min and the seed were derived
     checkpoint.with_suffix(".json").write_text(json.dumps(old))
-    resumed = _with_the_checkpoints_support(config, checkpoint)
+    resumed = _as_the_network_began(config, checkpoint)
     assert (resumed.rainbow.v_min, resumed.rainbow.seed) == (-25.0, 0)
 
 
@@ -243,17 +243,17 @@ def test_sampling_never_returns_a_slot_past_the_stored_transitions():
 def test_a_resumed_older_run_keeps_its_stage_optimiser_and_beta_and_a_fine_tune_its_support(tmp_path):
     import json
 
-    from monoavoid.policy.training import TrainPolicyConfig, _with_the_checkpoints_support
+    from monoavoid.policy.training import TrainPolicyConfig, _as_the_network_began
 
     checkpoint = tmp_path / "checkpoint.safetensors"
     checkpoint.write_bytes(b"")
     checkpoint.with_suffix(".json").write_text(json.dumps({"config": {"rainbow": {"v_min": -25.0, "seed": 0}}}))
-    resumed = _with_the_checkpoints_support(TrainPolicyConfig(penalty_schedule="20:1000,40:1000"), checkpoint)
+    resumed = _as_the_network_began(TrainPolicyConfig(penalty_schedule="20:1000,40:1000"), checkpoint)
     assert not resumed.fresh_optimizer_per_stage and not resumed.beta_over_schedule
     assert TrainPolicyConfig().fresh_optimizer_per_stage and TrainPolicyConfig().beta_over_schedule
     init = tmp_path / "shipped.safetensors"
     init.with_suffix(".json").write_text(json.dumps({"config": {"rainbow": {"v_min": -25.0, "v_max": 35.0,
                                                                             "atoms": 51, "seed": 0}}}))
     fine_tune = TrainPolicyConfig(penalty_schedule="40:1000", init_weights=str(init), seed=2)
-    adopted = _with_the_checkpoints_support(fine_tune, tmp_path / "none" / "checkpoint.safetensors")
+    adopted = _as_the_network_began(fine_tune, tmp_path / "none" / "checkpoint.safetensors")
     assert (adopted.rainbow.v_min, adopted.rainbow.seed) == (-25.0, 2)  # the network's support, the run's seed

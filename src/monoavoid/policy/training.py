@@ -252,8 +252,9 @@ def _outcome(infos: dict, i: int) -> str:
     return str(infos.get("outcome", [""] * (i + 1))[i])
 
 
-def _with_the_checkpoints_support(config: TrainPolicyConfig, checkpoint: Path) -> TrainPolicyConfig:
-    """A resumed run keeps the return support (and seed) its network was trained on: the atoms mean those
+def _as_the_network_began(config: TrainPolicyConfig, checkpoint: Path) -> TrainPolicyConfig:
+    """`config` with the return support (and, resumed, the seed and the stage settings) of the network the run
+    starts from: its checkpoint when resuming, else `init_weights` when fine-tuning. The atoms mean those
     returns, and every snapshot's sidecar must say so for `RLPilot` to read them right."""
     sidecar = checkpoint.with_suffix(".json")
     if not checkpoint.exists() or not sidecar.exists():
@@ -278,8 +279,8 @@ def _with_the_checkpoints_support(config: TrainPolicyConfig, checkpoint: Path) -
     keep.setdefault("seed", 0)  # ... and before the seed reached torch
     if all(getattr(config.rainbow, k) == v for k, v in keep.items()):
         return config
-    log.warning("resuming %s on the support and seed it was started with (%s), not %s", checkpoint.parent, keep,
-                {k: getattr(config.rainbow, k) for k in keep})
+    log.warning("%s goes on with the support and seed of the network it starts from (%s), not %s",
+                checkpoint.parent, keep, {k: getattr(config.rainbow, k) for k in keep})
     resumed = replace(config, rainbow=replace(config.rainbow, **keep))
     object.__setattr__(resumed, "rainbow", replace(config.rainbow, **keep))  # __post_init__ re-derived them
     return resumed
@@ -294,7 +295,7 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
     stages = parse_schedule(config.penalty_schedule)
     inputs = check_policy_inputs(config.inputs)
     checkpoint = out / "checkpoint.safetensors"
-    config = _with_the_checkpoints_support(config, checkpoint)
+    config = _as_the_network_began(config, checkpoint)
     agent = RainbowAgent(config.rainbow, inputs)
     state: dict[str, Any] = {"stage": 0, "stage_steps": 0, "env_steps": 0, "updates": 0, "episodes": 0,
                              "wall_s": 0.0, "best_score": list(NO_SCORE), "first_80_steps": None, "evaluations": []}

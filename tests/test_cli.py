@@ -1,3 +1,4 @@
+import csv
 import json
 
 import imageio.v3 as iio
@@ -128,6 +129,34 @@ def test_evaluate_reruns_an_episode_whose_worker_died(tmp_path, monkeypatch, cap
     assert summary["episodes"] == 3 and summary["error_rate"] == 0.0
     seeds = sorted(int(line.split(",")[0]) for line in (tmp_path / "straight.csv").read_text().splitlines()[1:])
     assert seeds == [5, 6, 7]
+
+
+@pytest.mark.slow
+def test_an_episode_that_fails_twice_is_counted_as_an_error_not_a_crash(tmp_path, monkeypatch):
+    monkeypatch.setenv("MONOAVOID_FAIL_SEED", "6")  # every attempt at course 6 raises in the worker
+    out = tmp_path / "straight.json"
+    args = ["evaluate", "--system", "straight", "--depth", "true", "--episodes", "2", "--seed", "5", "--workers", "1",
+            "--json", str(out)]
+    assert main(args) == 0
+    summary = json.loads(out.read_text())
+    assert summary["episodes"] == 2 and summary["error_rate"] == 0.5
+    with open(tmp_path / "straight.csv", newline="") as handle:
+        rows = {int(r["seed"]): r for r in csv.DictReader(handle)}
+    assert rows[6]["outcome"] == "error" and "MONOAVOID_FAIL_SEED" in rows[6]["error"]  # the traceback is kept
+    assert rows[5]["outcome"] != "error"
+
+
+def test_the_summary_counts_an_error_row_and_averages_over_the_flown_ones():
+    from monoavoid.system.evaluation import FIELDS, EvaluateConfig, _summarise
+    from monoavoid.system.systems import SystemConfig
+
+    flown = {k: "0" for k in FIELDS} | {"seed": "0", "outcome": "completed", "steps": "200", "activations": "2"}
+    error = {k: "" for k in FIELDS} | {"seed": "1", "outcome": "error", "error": "boom"}
+    summary = _summarise([flown, error], EvaluateConfig(system=SystemConfig("straight", depth="true"), episodes=2), 1.0)
+    assert summary["error_rate"] == 0.5 and summary["completion_rate"] == 0.5
+    assert summary["activations_per_episode"] == 2.0 and summary["episode_length_mean"] == 200.0
+    only_errors = _summarise([error], EvaluateConfig(system=SystemConfig("straight", depth="true"), episodes=1), 1.0)
+    assert only_errors["error_rate"] == 1.0 and only_errors["activations_per_episode"] is None
 
 
 def test_an_evaluation_csv_from_before_the_hand_back_columns_still_resumes(tmp_path):

@@ -12,7 +12,7 @@ import pytest
 from monoavoid import VELOCITY_ENV_ID
 from monoavoid.cli import main
 from monoavoid.sim.config import EnvConfig
-from monoavoid.sim.courses import SUITE, CourseFileError, list_courses, load_course
+from monoavoid.sim.courses import SUITE, CourseFileError, course_from_dict, list_courses, load_course
 
 USER_COURSE = """
 # a user's street: nine cars, a narrower track, fog, a little odometry noise
@@ -63,6 +63,23 @@ def test_a_user_course_file_sets_every_section(tmp_path):
     ("[course]\nfixed_props = [{kind = ['van'], x_m = 50, y_m = 0}]", r"\[course\] fixed_props: entry 0 must be"),
     ("[course]\nfog_probability = 0.5", r"\[course\] fog_visibility_range_m: fog_probability > 0 needs"),
     ("[course]\ntrack_half_width_range_m = [3, 7]", r"\[course\] track_half_width_range_m: must lie in"),
+    # accepted but ignored, or accepted then failing at reset, before (review 2026-12-18)
+    ("[env]\naction_mode = 'discrete'", r"\[env\] action_mode: not a course setting"),
+    ("description = 5", r"description: expected a string"),
+    ("[course]\nlength_m = 5\ncar_x_m = []\nprop_kinds = ['bin']\nprop_count = [2, 2]",
+     r"\[course\] length_m: drawn props stand between"),
+    ("[course]\nfixed_props = [{kind = 'person', x_m = 50, y_m = 1, moving = 'no'}]",
+     r"fixed_props: entry 0: moving must be true or false"),
+    ("[course]\nfixed_props = [{kind = 'truck', x_m = 50, y_m = 1, moving = true}]",
+     r"fixed_props: entry 0: only person and van props move"),
+    ("[course]\nmin_gap_m = 1000\nprop_kinds = ['bin']\nprop_count = [1, 2]", r"\[course\] min_gap_m: must be shorter"),
+    ("[course]\nfog_visibility_range_m = [20, 40]", r"fog_visibility_range_m: is drawn from only on foggy episodes"),
+    ("[course]\nfog_probability = 0.5\nfog_visibility_range_m = [0.5, 1]", r"fog_visibility_range_m: lo must be >= 2"),
+    ("[course]\nmoving_fraction = 0.5\nprop_kinds = ['bin']\nprop_count = [1, 2]",
+     r"\[course\] moving_fraction: only person and van props move"),
+    ("[course]\ntrack_half_width_range_m = [2, 5]\ncar_lateral_range_m = 1.0\n"
+     "fixed_props = [{kind = 'post', x_m = 50, y_m = 4.5}]", r"fixed_props: entry 0: must stand on the track of every"),
+    ("[course]\ncar_x_m = [-30, 500, 20, 20]", r"\[course\] car_x_m: every car must stand on the street"),
 ])
 def test_an_invalid_course_file_is_one_line_naming_the_key(tmp_path, text, message):
     path = tmp_path / "bad.toml"
@@ -70,6 +87,15 @@ def test_an_invalid_course_file_is_one_line_naming_the_key(tmp_path, text, messa
     with pytest.raises(CourseFileError, match=message) as error:
         load_course(path)
     assert str(path) in str(error.value) and "\n" not in str(error.value)
+
+
+def test_prop_keys_are_checked_only_where_props_are_drawn():
+    # a 3 m track keeps the default prop_lateral_range_m (3.5 m) harmlessly when it draws no props
+    config = course_from_dict({"course": {"track_half_width_m": 3.0, "car_lateral_range_m": 2.0}}, "t.toml")
+    assert config.course.track_half_width_m == 3.0
+    with pytest.raises(CourseFileError, match=r"prop_lateral_range_m: must lie in \[0, track_half_width_m = 3.0\]"):
+        course_from_dict({"course": {"track_half_width_m": 3.0, "car_lateral_range_m": 2.0, "prop_kinds": ["bin"],
+                                     "prop_count": [1, 2]}}, "t.toml")
 
 
 def test_unknown_course_names_list_the_shipped_ones():
@@ -134,6 +160,22 @@ def test_demo_flies_a_user_course(tmp_path):
                  "--format", "gif"]) == 0
     summary = json.loads((tmp_path / "demo_expert-only_true_seed0.json").read_text())
     assert summary["system_config"]["course"] == str(path) and summary["frames"] == summary["steps"]
+    assert summary["course_config"]["course"]["track_half_width_m"] == 4.5  # every value, not only the name
+    assert summary["track_half_width_m"] == 4.5
+
+
+def test_a_recorded_episode_keeps_the_track_width_it_drew():
+    from monoavoid.sim.env import StreetCourseEnv
+    from monoavoid.sim.pilots import StraightPilot
+    from monoavoid.sim.rollout import rollout
+
+    drawn_width = {"track_half_width_range_m": [3.0, 3.5], "car_lateral_range_m": 1.0, "length_m": 20, "car_x_m": [15]}
+    env = StreetCourseEnv(config=course_from_dict({"course": drawn_width}, "t.toml"))
+    try:
+        row = rollout(env, StraightPilot(), 7, record=True)
+    finally:
+        env.close()
+    assert row["track_half_width_m"] == env.layout.track_half_width_m and 3.0 <= row["track_half_width_m"] <= 3.5
 
 
 @pytest.mark.slow
@@ -213,6 +255,35 @@ def test_suite_table_puts_systems_side_by_side_with_a_paired_comparison(tmp_path
         SuiteRun.parse("out/suite")
     with pytest.raises(ValueError, match="both must be labels"):
         compare_suites(runs, ("paper",), versus=("hybrid-expert", "rl"))
+    with pytest.raises(ValueError, match="two runs are labelled 'rl'"):  # one would have shown the other's figures
+        compare_suites([SuiteRun.parse(f"{tmp_path / 'b'}:rl"), SuiteRun.parse(f"{tmp_path / 'a'}:rl")], ("paper",))
+    with pytest.raises(CourseFileError, match="no course named 'densse'"):
+        compare_suites(runs, ("densse",))
     assert main(["suite-table", f"{tmp_path / 'a'}:hybrid-expert", "--courses", "paper",
                  "--out", str(tmp_path / "t.md")]) == 0
     assert (tmp_path / "t.md").read_text().startswith("| course | hybrid-expert")
+
+
+def test_collections_refuse_to_resume_on_an_edited_course_file(tmp_path):
+    from monoavoid.perception.collection import MANIFEST, CollectConfig, _read_manifest
+    from monoavoid.system.collect_collision import CollectCollisionConfig, _check_manifest
+
+    course = tmp_path / "street.toml"
+    course.write_text("[course]\ncar_x_m = [20, 40]\n")
+    depth = CollectConfig(frames=8, course=str(course), out_dir=str(tmp_path / "depth"))
+    (tmp_path / "depth").mkdir()
+    (tmp_path / "depth" / MANIFEST).write_text(json.dumps(_read_manifest(tmp_path / "depth", depth)))
+    collision = CollectCollisionConfig(pilot="straight", depth="true", episodes=2, course=str(course),
+                                       out_dir=str(tmp_path / "collision"))
+    (tmp_path / "collision").mkdir()
+    _check_manifest(tmp_path / "collision", collision)
+    _read_manifest(tmp_path / "depth", depth)  # unchanged: both resume
+    _check_manifest(tmp_path / "collision", collision)
+    course.write_text("[course]\ncar_x_m = [20, 60]\n")  # the same name, other cars
+    with pytest.raises(ValueError, match="with other values \\(its file has changed"):
+        _read_manifest(tmp_path / "depth", depth)
+    with pytest.raises(ValueError, match="with other values \\(its file has changed"):
+        _check_manifest(tmp_path / "collision", collision)
+    (tmp_path / "collision" / "manifest.json").write_text('{"version": ')
+    with pytest.raises(ValueError, match=r"manifest\.json is not valid JSON"):
+        _check_manifest(tmp_path / "collision", collision)

@@ -46,6 +46,32 @@ def test_steps_budget_stops_mid_stage_and_resumes_there(tmp_path):
     assert [group["lr"] for group in saved] == [1e-4]
 
 
+def test_a_resume_on_another_course_or_depth_is_refused(tmp_path):
+    import torch
+
+    from monoavoid.policy.training import _refuse_another_recipe
+    from monoavoid.sim.courses import load_course
+    from monoavoid.weights_io import save_tensors
+
+    course = tmp_path / "street.toml"
+    course.write_text("[course]\ncar_x_m = [20, 40]\n")
+    out = tmp_path / "run"
+    began = TrainPolicyConfig(course=str(course), depth="estimated", depth_weights="depth_mix", inputs="track",
+                              out_dir=str(out))
+    checkpoint = out / "checkpoint.safetensors"
+    save_tensors(checkpoint, {"x": torch.zeros(1)}, {"config": began.__dict__ | {"rainbow": {}},
+                                                     "course_config": load_course(course).to_dict()})
+    _refuse_another_recipe(began, checkpoint)  # the same recipe resumes
+    for changed, message in [({"course": "paper"}, "another course"), ({"depth": "true"}, "another depth"),
+                             ({"depth_weights": "depth"}, "another depth_weights"),
+                             ({"inputs": "paper"}, "another inputs")]:
+        with pytest.raises(ValueError, match=f"began with --course {course}.*; resuming it with {message}"):
+            _refuse_another_recipe(TrainPolicyConfig(**{**began.__dict__, **changed}), checkpoint)
+    course.write_text("[course]\ncar_x_m = [20, 60]\n")  # the same file name, edited
+    with pytest.raises(ValueError, match="its file's values have changed"):
+        _refuse_another_recipe(began, checkpoint)
+
+
 def test_a_stage_keeps_the_most_completing_then_the_shortest_evaluation():
     from monoavoid.policy.training import NO_SCORE, selection_score
 

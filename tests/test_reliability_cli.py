@@ -92,8 +92,41 @@ def test_interrupting_a_command_exits_cleanly_saying_how_to_resume(monkeypatch, 
         raise KeyboardInterrupt
 
     monkeypatch.setattr(evaluation, "evaluate", interrupted)
-    assert main(["evaluate", "--system", "straight", "--depth", "true", "--episodes", "1"]) == 130
+    args = ["evaluate", "--system", "straight", "--depth", "true", "--episodes", "1"]
+    assert main([*args, "--json", "out/x.json"]) == 130
     assert "rerun the same command to resume" in capsys.readouterr().err
+    assert main(args) == 130  # nothing kept to resume from: it says so, and how to keep it next time
+    assert "nothing was written (no --json or --csv)" in capsys.readouterr().err
+
+
+def test_corrupt_state_files_are_named_with_the_way_out(tmp_path, capsys):
+    csv = tmp_path / "rows.csv"
+    common = ["evaluate", "--system", "straight", "--depth", "true", "--episodes", "1", "--workers", "1", "--csv",
+              str(csv)]
+    assert main(common) == 0
+    (tmp_path / "rows.csv.settings.json").write_text('{"system": ')
+    assert main(common) == 2
+    assert "rows.csv.settings.json is not valid JSON" in capsys.readouterr().err
+    policy = tmp_path / "policy.safetensors"
+    policy.write_bytes((Path(__file__).parents[1] / "src/monoavoid/weights/policy.safetensors").read_bytes())
+    policy.with_suffix(".json").write_text("{")
+    from monoavoid.system.systems import SystemConfig, depth_weights_for
+
+    with pytest.raises(ValueError, match=r"policy\.json is not valid JSON.*retrain the policy"):
+        depth_weights_for(SystemConfig("rl", policy_weights=str(policy)))
+
+
+def test_small_api_edges_give_clear_answers(tmp_path):
+    from monoavoid.registry import list_weights
+    from monoavoid.system.video import write_video
+
+    write_video(np.zeros((3, 16, 16, 3), np.uint8), tmp_path / "a.gif")  # an array of frames, as a list is
+    assert (tmp_path / "a.gif").stat().st_size > 0
+    with pytest.raises(ValueError, match="unknown weights kind 'rainbow'"):
+        list_weights("rainbow")
+    assert list_weights("rainbow policy")
+    out = subprocess.run([sys.executable, "-m", "monoavoid.system.pins"], capture_output=True, text=True, timeout=60)
+    assert out.returncode != 0 and "NAME [NAME ...]" in out.stderr  # no bare call re-pins every network
 
 
 # ---------------------------------------------------------------------------------------------- the scheduler
@@ -288,3 +321,17 @@ def test_flags_that_change_nothing_or_cannot_work_are_refused_before_any_work(ar
 
     assert main([*argv, *(["--out", str(tmp_path / "out")] if argv[0] in ("collect-depth", "train-policy") else [])]) == 2
     assert re.search(message, capsys.readouterr().err)
+
+
+def test_the_python_api_warns_of_settings_its_system_ignores(caplog):
+    import logging
+
+    import monoavoid as m
+    from monoavoid.system.systems import SystemConfig, ignored_settings
+
+    assert ignored_settings(SystemConfig("hybrid-expert", threshold=0.3)) == []
+    caplog.set_level(logging.WARNING)
+    env, _ = m.make_system("straight", depth="true", threshold=0.3, policy_weights="no_such_file")
+    env.close()
+    warned = " ".join(r.getMessage() for r in caplog.records)
+    assert "--threshold is for the systems that hand over" in warned and "--policy-weights is for" in warned

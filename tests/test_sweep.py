@@ -34,6 +34,12 @@ def test_bad_sweeps_are_refused_naming_what_is_wrong(kwargs, message):
         SweepConfig(**{"command": "train-collision", **kwargs})
 
 
+def test_the_swept_commands_args_pass_on_after_a_global_flag_too(tmp_path, capsys):
+    # `-v sweep ... -- ARGS`: ARGS reach the sweep (here, a refused --out), not argparse's "unrecognized arguments"
+    assert main(["-v", "sweep", "train-collision", "--seeds", "0", "--out", str(tmp_path), "--", "--out", "x"]) == 2
+    assert "--out is set by the sweep" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("backend", ["local", "ray"])
 def test_a_sweep_trains_every_trial_and_a_rerun_resumes_them(tmp_path, backend):

@@ -433,43 +433,17 @@ def _hybrid_options(args: argparse.Namespace) -> dict:
             "threshold": args.threshold, "handback_cap": args.handback_cap}
 
 
-def _refuse_flags_the_system_ignores(args: argparse.Namespace) -> None:
-    """A flag that changes nothing for the system asked for is refused, naming who takes it (it used to be
-    ignored in silence: `--threshold 0.3 --system rl` flew plain rl)."""
-    alone = args.system in ("rl", "straight", "dodge")
-    given = {"--expert": args.expert != "improved", "--astar": args.astar != "paper",
-             "--threshold": args.threshold != 0.5, "--collision-weights": args.collision_weights is not None,
-             "--trigger": args.trigger != "learned", "--trigger-range": args.trigger_range != 8.0}
-    if alone:  # the trigger flags pass: a loop over every system with --trigger corridor is documented
-        for flag, set_ in given.items():
-            if flag in ("--trigger", "--trigger-range"):
-                continue
-            if set_:
-                raise ValueError(f"{flag} is for the systems that hand over (hybrid-expert, hybrid-astar, expert-only, "
-                                 f"astar-only); {args.system} flies alone")
-    if args.expert != "improved" and args.system in ("hybrid-astar", "astar-only"):
-        raise ValueError(f"--expert is for hybrid-expert and expert-only; {args.system}'s contingency is A* (--astar)")
-    if args.astar != "paper" and args.system in ("hybrid-expert", "expert-only"):
-        raise ValueError(f"--astar is for hybrid-astar and astar-only; {args.system}'s contingency is the expert")
-    if args.trigger == "corridor" and (given["--threshold"] or given["--collision-weights"]):
-        raise ValueError("--threshold and --collision-weights set the learned trigger; --trigger corridor uses "
-                         "--trigger-range")
-    if args.trigger != "corridor" and given["--trigger-range"]:
-        raise ValueError("--trigger-range is for --trigger corridor")
-    if args.policy_weights is not None and args.system not in ("rl", "hybrid-expert", "hybrid-astar"):
-        raise ValueError(f"--policy-weights is for the systems with the RL pilot (rl, hybrid-expert, hybrid-astar); "
-                         f"{args.system} flies none")
-    if args.depth_weights is not None and args.depth == "true":
-        raise ValueError("--depth-weights sets the depth CNN; with --depth true nothing reads it")
-
-
 def _system_config(args: argparse.Namespace):
-    from monoavoid.system.systems import SystemConfig
+    from monoavoid.system.systems import SystemConfig, ignored_settings
 
-    _refuse_flags_the_system_ignores(args)
-    return SystemConfig(system=args.system, depth=args.depth, trigger=args.trigger, trigger_range_m=args.trigger_range,
-                        depth_weights=args.depth_weights, policy_weights=args.policy_weights,
-                        collision_weights=args.collision_weights, course=args.course, **_hybrid_options(args))
+    config = SystemConfig(system=args.system, depth=args.depth, trigger=args.trigger,
+                          trigger_range_m=args.trigger_range, depth_weights=args.depth_weights,
+                          policy_weights=args.policy_weights, collision_weights=args.collision_weights,
+                          course=args.course, **_hybrid_options(args))
+    ignored = ignored_settings(config)
+    if ignored:  # refused here; the Python API warns (`make_system`)
+        raise ValueError(ignored[0])
+    return config
 
 
 # ----------------------------------------------------------------------------------------------- one per command
@@ -844,7 +818,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     passed_on: list[str] = []
-    if argv[:1] == ["sweep"] and "--" in argv:  # `sweep ... -- ARGS`: ARGS belong to the swept command
+    if "--" in argv and "sweep" in argv[:argv.index("--")]:  # `[-v] sweep ... -- ARGS`: the swept command's ARGS
         argv, passed_on = argv[:argv.index("--")], argv[argv.index("--") + 1:]
     args = build_parser().parse_args(argv)
     if passed_on:
@@ -858,8 +832,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         # Everything written so far is kept (rows fsynced, shards and checkpoints atomic): say how to go on.
-        print(f"monoavoid {args.command}: interrupted; rerun the same command to resume from what was written",
-              file=sys.stderr)
+        if args.command == "evaluate" and not (args.json or args.csv):
+            print("monoavoid evaluate: interrupted; nothing was written (no --json or --csv): give one to be able "
+                  "to resume", file=sys.stderr)
+        else:
+            print(f"monoavoid {args.command}: interrupted; rerun the same command to resume from what was written",
+                  file=sys.stderr)
         return 130
 
 

@@ -46,6 +46,9 @@ def _folders() -> list[Path]:
 def list_weights(kind: str | None = None) -> list[str]:
     """Registered weights names (sorted), optionally only those of one kind ("depth cnn", "rainbow policy",
     "collision predictor")."""
+    kinds = [k for _, k in _KINDS]
+    if kind is not None and kind not in kinds:
+        raise ValueError(f"unknown weights kind {kind!r}; valid: {', '.join(repr(k) for k in dict.fromkeys(kinds))}")
     names = {path.stem for folder in _folders() for path in folder.glob("*.safetensors")}
     return sorted(name for name in names if kind is None or weights_kind(name) == kind)
 

@@ -31,6 +31,15 @@ def atomic_write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def read_json(path: str | Path, remedy: str) -> Any:
+    """A JSON state file (settings, manifest, sidecar), or ValueError naming it and `remedy` (what to do)."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path} is not valid JSON ({error}); {remedy}") from None
+
+
 def file_digest(path: str | Path) -> str:
     """sha256 of what a weights file computes: its tensors' names, dtypes, shapes and bytes, not its header's
     metadata, so a re-export of the same network compares equal and one retrained at the same path does not."""

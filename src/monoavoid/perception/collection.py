@@ -25,6 +25,7 @@ import numpy as np
 
 from monoavoid.sim.actions import action_to_velocity, velocity_action
 from monoavoid.sim.config import EnvConfig
+from monoavoid.sim.courses import course_values
 from monoavoid.sim.env import StreetCourseEnv
 from monoavoid.sim.pilots import DepthDodgePilot
 from monoavoid.sim.rollout import rollout
@@ -139,7 +140,8 @@ def _load_manifest(path: Path) -> dict:
 def _read_manifest(out: Path, config: CollectConfig) -> dict:
     path = out / MANIFEST
     if not path.exists():
-        return {"version": FORMAT_VERSION, "config": asdict(config), "shards": [], "frames": 0, "next_course": 0}
+        return {"version": FORMAT_VERSION, "config": asdict(config), "course_config": course_values(config.course),
+                "shards": [], "frames": 0, "next_course": 0}
     manifest = _load_manifest(path)
     if manifest.get("version") != FORMAT_VERSION:
         raise ValueError(f"{path} has format version {manifest.get('version')}, expected {FORMAT_VERSION}; "
@@ -150,6 +152,9 @@ def _read_manifest(out: Path, config: CollectConfig) -> dict:
         if previous[key] != getattr(config, key):
             raise ValueError(f"{out} was collected with {key}={previous[key]}, not {getattr(config, key)}; "
                              "resume with the same settings or collect into a new folder")
+    if manifest.get("course_config", course_values(config.course)) != course_values(config.course):
+        raise ValueError(f"{out} was collected on course {config.course!r} with other values (its file has changed "
+                         "since); restore the file, or collect into a new folder")
     return manifest
 
 

@@ -34,6 +34,7 @@ from monoavoid.weights_io import (
     git_revision,
     load_tensors,
     optimizer_tensors,
+    read_json,
     restore_optimizer,
     save_tensors,
 )
@@ -286,6 +287,47 @@ def _as_the_network_began(config: TrainPolicyConfig, checkpoint: Path) -> TrainP
     return resumed
 
 
+RESUME_KEEPS = ("course", "depth", "depth_weights", "inputs")
+"""What a resumed run must train on as it began: its replay and its snapshots' sidecars are of these."""
+
+
+def _refuse_another_recipe(config: TrainPolicyConfig, checkpoint: Path) -> None:
+    """A resume with another course, depth source, depth CNN or inputs is refused (before, it carried on and
+    mixed two recipes in one run); the course is compared by its resolved values too, so an edited course file
+    is caught. A longer schedule, a budget or a learning rate may change."""
+    sidecar = checkpoint.with_suffix(".json")
+    if not checkpoint.exists() or not sidecar.exists():
+        return
+    from monoavoid.sim.courses import course_values
+
+    meta = read_json(sidecar, "restore it, or start again with another --out")
+    saved = meta.get("config", {})
+
+    def same(key: str) -> bool:
+        old, new = saved.get(key, asdict(config)[key]), asdict(config)[key]
+        if key == "depth_weights" and old is not None and new is not None:
+            return _resolved(old) == _resolved(new)
+        return bool(old == new)
+
+    changed = [key for key in RESUME_KEEPS if not same(key)]
+    if not changed and "course_config" in meta and meta["course_config"] != course_values(config.course):
+        changed = ["course (its file's values have changed)"]
+    if changed:
+        began = ", ".join(f"--{k.replace('_', '-')} {saved.get(k)}" for k in RESUME_KEEPS if k in saved)
+        raise ValueError(f"{checkpoint.parent} began with {began}; resuming it with another {changed[0]} would mix "
+                         "two recipes in one run: give the same, or another --out for a new run")
+
+
+def _resolved(weights: str) -> str:
+    from monoavoid.registry import weights_path
+    from monoavoid.weights_io import WeightsError
+
+    try:
+        return str(weights_path(weights).resolve())
+    except WeightsError:  # a name that no longer resolves compares as written
+        return weights
+
+
 def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | None = None) -> dict:
     from torch.utils.tensorboard import SummaryWriter
 
@@ -295,6 +337,7 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
     stages = parse_schedule(config.penalty_schedule)
     inputs = check_policy_inputs(config.inputs)
     checkpoint = out / "checkpoint.safetensors"
+    _refuse_another_recipe(config, checkpoint)
     config = _as_the_network_began(config, checkpoint)
     agent = RainbowAgent(config.rainbow, inputs)
     state: dict[str, Any] = {"stage": 0, "stage_steps": 0, "env_steps": 0, "updates": 0, "episodes": 0,
@@ -345,8 +388,12 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
             # first: a kill between the two leaves a buffer up to checkpoint_every transitions newer than the
             # checkpoint (harmless: the resumed run samples those too; it is not bit-identical anyway)
             replay.save(replay_path)
-        save_tensors(path, tensors, {"config": asdict(config), "optimizer": opt_meta, "state": state})
+        save_tensors(path, tensors, {"config": asdict(config), "course_config": course_config, "optimizer": opt_meta,
+                                     "state": state})
 
+    from monoavoid.sim.courses import course_values
+
+    course_config = course_values(config.course)  # what a resume compares (an edited file is refused)
     total_steps = sum(steps for _, steps in stages)
 
     def beta(env_steps: int) -> float:

@@ -127,13 +127,18 @@ class CourseConfig:
         )
         _require(self.altitude_m > 0.3, "altitude_m", f"must be > 0.3 (drone radius), got {self.altitude_m}")
         _require(len(self.car_x_m) <= 12, "car_x_m", f"at most 12 cars are modelled, got {len(self.car_x_m)}")
+        off_street = [x for x in self.car_x_m if not 0 < x < self.length_m]
+        _require(not off_street, "car_x_m",
+                 f"every car must stand on the street (0 < x < length_m = {self.length_m}), got {off_street[:1]}")
         _require(self.fog_visibility_m == 0 or self.fog_visibility_m >= 2, "fog_visibility_m",
                  f"must be 0 (no fog) or >= 2 m, got {self.fog_visibility_m}")
         self._check_draws()
 
     def _check_draws(self) -> None:
         """The per-episode draws beyond the paper's: ranges ordered, kinds known, fixed props on the track."""
-        from monoavoid.sim.course import PROP_KINDS  # the kinds live with the layout code that places them
+        # the kinds live with the layout code that places them
+        from monoavoid.sim.course import MOVING_KINDS as MOVING_PROP_KINDS
+        from monoavoid.sim.course import PROP_KINDS
 
         for name in ("car_count", "prop_count", "track_half_width_range_m", "fog_visibility_range_m"):
             value = getattr(self, name)
@@ -150,9 +155,22 @@ class CourseConfig:
         _require(bool(self.prop_kinds) or self.prop_count[1] == 0, "prop_kinds",
                  f"prop_count {list(self.prop_count)} draws props: name their kinds")
         _require(self.prop_count[1] <= 12, "prop_count", f"at most 12 drawn props, got {list(self.prop_count)}")
-        _require(0 <= self.prop_lateral_range_m <= self.track_half_width_m, "prop_lateral_range_m",
-                 f"must lie in [0, track_half_width_m], got {self.prop_lateral_range_m}")
+        if self.prop_count[1] > 0:  # the keys below only shape drawn props: checked where props are drawn
+            from monoavoid.sim.course import FIRST_PROP_X_M
+
+            _require(self.length_m > FIRST_PROP_X_M + 2, "length_m",
+                     f"drawn props stand between {FIRST_PROP_X_M} m and length_m - 2 m: a street with prop_count "
+                     f"{list(self.prop_count)} must be longer than {FIRST_PROP_X_M + 2} m, got {self.length_m}")
+            _require(0 <= self.prop_lateral_range_m <= self.track_half_width_m, "prop_lateral_range_m",
+                     f"must lie in [0, track_half_width_m = {self.track_half_width_m}], got "
+                     f"{self.prop_lateral_range_m}")
+            _require(self.min_gap_m < self.length_m, "min_gap_m",
+                     f"must be shorter than the street (length_m = {self.length_m}), got {self.min_gap_m}")
         _require(self.min_gap_m >= 0, "min_gap_m", f"must be >= 0, got {self.min_gap_m}")
+        movers = [k for k in self.prop_kinds if k in MOVING_PROP_KINDS]
+        _require(self.moving_fraction == 0 or bool(movers), "moving_fraction",
+                 f"only {' and '.join(MOVING_PROP_KINDS)} props move: prop_kinds {list(self.prop_kinds)} has none, so "
+                 f"moving_fraction {self.moving_fraction} would do nothing")
         for name in ("moving_fraction", "fog_probability"):
             _require(0 <= getattr(self, name) <= 1, name, f"must lie in [0, 1], got {getattr(self, name)}")
         if self.track_half_width_range_m:
@@ -162,16 +180,24 @@ class CourseConfig:
             _require(self.car_lateral_range_m <= lo, "car_lateral_range_m",
                      f"must be <= the narrowest track ({lo}), got {self.car_lateral_range_m}")
         if self.fog_probability > 0:
-            _require(len(self.fog_visibility_range_m) == 2 and self.fog_visibility_range_m[0] >= 2,
-                     "fog_visibility_range_m", f"fog_probability > 0 needs (lo, hi) with lo >= 2 m, got "
-                     f"{list(self.fog_visibility_range_m)}")
+            _require(len(self.fog_visibility_range_m) == 2, "fog_visibility_range_m",
+                     f"fog_probability > 0 needs (lo, hi) with lo >= 2 m, got {list(self.fog_visibility_range_m)}")
+        if self.fog_visibility_range_m:
+            _require(self.fog_probability > 0, "fog_visibility_range_m",
+                     "is drawn from only on foggy episodes: set fog_probability > 0 (or fog_visibility_m for fog "
+                     "on every episode)")
+            _require(self.fog_visibility_range_m[0] >= 2, "fog_visibility_range_m",
+                     f"lo must be >= 2 m, got {list(self.fog_visibility_range_m)}")
         fixed = []
         for i, prop in enumerate(self.fixed_props):
             entry = tuple(prop.values()) if isinstance(prop, dict) else tuple(prop)
             if isinstance(prop, dict):
                 extra = sorted(set(prop) - {"kind", "x_m", "y_m", "moving"})
                 _require(not extra, "fixed_props", f"entry {i}: unknown key {extra[:1]}; valid: kind, x_m, y_m, moving")
-                entry = (prop.get("kind"), prop.get("x_m"), prop.get("y_m"), bool(prop.get("moving", False)))
+                moving = prop.get("moving", False)
+                _require(isinstance(moving, bool), "fixed_props",
+                         f"entry {i}: moving must be true or false, got {moving!r}")
+                entry = (prop.get("kind"), prop.get("x_m"), prop.get("y_m"), moving)
             _require(len(entry) in (3, 4) and isinstance(entry[0], str) and entry[0] in PROP_KINDS, "fixed_props",
                      f"entry {i} must be (kind, x_m, y_m[, moving]) with kind one of {', '.join(PROP_KINDS)}, "
                      f"got {list(entry)}")
@@ -179,10 +205,16 @@ class CourseConfig:
                              for v in entry[1:3])
             _require(numbers_ok, "fixed_props", f"entry {i}: x_m and y_m must be finite numbers, got {list(entry)}")
             x, y = float(entry[1]), float(entry[2])
-            _require(0 < x < self.length_m and abs(y) <= self.track_half_width_m, "fixed_props",
-                     f"entry {i}: must stand on the track (0 < x_m < {self.length_m}, |y_m| <= "
-                     f"{self.track_half_width_m}), got x_m = {x}, y_m = {y}")
-            fixed.append((str(entry[0]), x, y, bool(entry[3]) if len(entry) == 4 else False))
+            narrowest = self.track_half_width_range_m[0] if self.track_half_width_range_m else self.track_half_width_m
+            _require(0 < x < self.length_m and abs(y) <= narrowest, "fixed_props",
+                     f"entry {i}: must stand on the track of every episode (0 < x_m < {self.length_m}, |y_m| <= "
+                     f"{narrowest}), got x_m = {x}, y_m = {y}")
+            moving = len(entry) == 4 and entry[3]
+            _require(isinstance(moving, bool), "fixed_props",
+                     f"entry {i}: moving must be true or false, got {moving!r}")
+            _require(not moving or entry[0] in MOVING_PROP_KINDS, "fixed_props",
+                     f"entry {i}: only {' and '.join(MOVING_PROP_KINDS)} props move, got a moving {entry[0]!r}")
+            fixed.append((str(entry[0]), x, y, moving))
         for kind, spec in PROP_KINDS.items():
             count = sum(f[0] == kind for f in fixed)
             _require(count <= spec.pool, "fixed_props", f"at most {spec.pool} of kind {kind!r}, got {count}")

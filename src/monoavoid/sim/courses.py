@@ -29,6 +29,9 @@ TOP_LEVEL = ("description",)
 SUITE = ("paper", "dense", "narrow", "long", "obstacles", "clutter", "moving", "noisy-odometry", "overcast", "dusk",
          "fog")
 """The distribution-shift suite, in table order: the paper's course, then one shift along one axis each."""
+NOT_COURSE_KEYS = {"env": {"action_mode": "the action space is the env id's (StreetCourse-v0: the paper's Discrete(4), "
+                                        "StreetCourseVelocity-v0: velocity) and each system's own"}}
+"""EnvConfig fields a course file may not set, and why."""
 
 
 class CourseFileError(ValueError):
@@ -100,6 +103,8 @@ def course_from_dict(spec: dict[str, Any], source: str = "course", name: str = "
     if unknown:
         raise CourseFileError(f"{source}: unknown key {unknown[0]!r} at the top level; valid: "
                               f"{', '.join(sorted((*TOP_LEVEL, *(f'[{s}]' for s in SECTIONS))))}")
+    if not isinstance(spec.get("description", ""), str):
+        raise CourseFileError(f"{source}: description: expected a string, got {spec['description']!r}")
     parts: dict[str, Any] = {}
     for section, cls in SECTIONS.items():
         values = spec.get(section, {})
@@ -108,6 +113,8 @@ def course_from_dict(spec: dict[str, Any], source: str = "course", name: str = "
         fields = _own_fields(cls)
         where = f"{source}: [{section}]"
         for key in values:
+            if key in NOT_COURSE_KEYS.get(section, {}):
+                raise CourseFileError(f"{where} {key}: not a course setting; {NOT_COURSE_KEYS[section][key]}")
             if key not in fields:
                 raise CourseFileError(f"{where} unknown key {key!r}; valid: {', '.join(sorted(fields))}")
         parts[section] = {key: _checked(where, key, value, fields[key]) for key, value in values.items()}
@@ -140,3 +147,12 @@ def resolve_course(course: str | Path | EnvConfig | None) -> EnvConfig:
     if isinstance(course, EnvConfig):
         return course
     return load_course(course)
+
+
+def course_values(course: str | Path | EnvConfig | None) -> dict[str, Any]:
+    """Every value of a resolved course as a JSON file holds it (tuples as lists): what outputs record and a
+    resume compares, so that an edited course file under the same name is caught."""
+    import json
+
+    return json.loads(json.dumps(resolve_course(course).to_dict()))
+

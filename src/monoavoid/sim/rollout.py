@@ -90,4 +90,5 @@ def rollout(env: Any, pilot: Pilot, seed: int, *, record: bool = False, on_step:
         row["xy"] = np.asarray(xy)
         row["controllers"] = controllers
         row["cars"] = unwrapped.layout.footprints()
+        row["track_half_width_m"] = unwrapped.layout.track_half_width_m  # this episode's (a course may draw it)
     return row

@@ -23,13 +23,13 @@ from monoavoid.features import feature_vector
 from monoavoid.registry import DEFAULT_POLICY, DEFAULT_PREDICTOR, weights_path
 from monoavoid.safety.data import load_collision_data, shard_name, shard_ok
 from monoavoid.sim.actions import nearest_paper_action
-from monoavoid.sim.courses import course_path
+from monoavoid.sim.courses import course_path, course_values
 from monoavoid.sim.rollout import rollout
 from monoavoid.sim.wrappers import depth_key
 from monoavoid.system.closed_loop import fly_hybrid_and_record
 from monoavoid.system.systems import DEPTHS, HYBRID_OPTIONS, HybridOptions, SystemConfig, depth_weights_for, make_system
 from monoavoid.system.workers import check_backend, run_tasks
-from monoavoid.weights_io import changed_digests, weights_digests
+from monoavoid.weights_io import changed_digests, read_json, weights_digests
 
 log = logging.getLogger(__name__)
 MANIFEST = "manifest.json"
@@ -175,9 +175,10 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
     path = out / MANIFEST
     resolved = _resolved(config)
     digests = weights_digests({role: resolved[f"{role}_weights"] for role in ("policy", "depth", "collision")})
-    wanted: dict[str, Any] = {"version": FORMAT_VERSION, "config": resolved, "weights_sha256": digests}
+    wanted: dict[str, Any] = {"version": FORMAT_VERSION, "config": resolved, "weights_sha256": digests,
+                              "course_config": course_values(config.course)}
     if path.exists():
-        previous = json.loads(path.read_text())
+        previous = read_json(path, "restore it, or collect into a new folder")
         previous.setdefault("config", {}).setdefault("course", "paper")  # older folders flew the paper's course
         for key, before in (("hybrid", None), ("collision_weights", None), ("counterfactual", False),
                             ("label_every", 1), *HybridOptions().hybrid_options().items()):
@@ -188,6 +189,9 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
                 raise ValueError(f"{out} was collected with {key}={previous['config'].get(key)!r}, not "
                                  f"{wanted['config'][key]!r}; resume with the same settings or collect into a new "
                                  "folder")
+        if previous.get("course_config", wanted["course_config"]) != wanted["course_config"]:
+            raise ValueError(f"{out} was collected on course {config.course!r} with other values (its file has "
+                             "changed since); restore the file, or collect into a new folder")
         retrained = changed_digests(previous.get("weights_sha256"), digests)
         if retrained:  # the same paths (checked above), other networks in them
             raise ValueError(f"{out} was collected with other {', '.join(retrained)} weights: the file(s) "

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from monoavoid.sim.courses import course_values
 from monoavoid.sim.rollout import rollout
 from monoavoid.sim.wrappers import depth_key
 from monoavoid.system.plots import plot_controlled_episodes
@@ -96,6 +97,7 @@ def run_demo(config: DemoConfig) -> DemoResult:
     summary = out / f"{stem}.json"
     public = {k: v for k, v in row.items() if k not in ("xy", "controllers", "cars")}
     atomic_write_text(summary, json.dumps({**public, "system": name, "depth": depth_mode, "frames": len(frames),
-                                           "system_config": asdict(config.system)}, indent=2))
+                                           "system_config": asdict(config.system),
+                                           "course_config": course_values(config.system.course)}, indent=2))
     log.info("demo %s", public)
     return DemoResult(row["outcome"], row["steps"], video, plot, summary)

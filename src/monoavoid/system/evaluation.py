@@ -24,7 +24,7 @@ from monoavoid.sim.courses import load_course
 from monoavoid.sim.rollout import rollout
 from monoavoid.system.systems import SystemConfig, depth_weights_for, make_system
 from monoavoid.system.workers import check_backend, run_tasks
-from monoavoid.weights_io import atomic_write_text, changed_digests, git_revision, weights_digests
+from monoavoid.weights_io import atomic_write_text, changed_digests, git_revision, read_json, weights_digests
 
 log = logging.getLogger(__name__)
 REQUIRED_FIELDS = ["seed", "outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m",
@@ -72,8 +72,11 @@ def fly_episode(env, pilot, seed: int) -> dict:
 
 
 def _maybe_crash_for_test(seed: int) -> None:
-    """Fault injection for the test of a dying worker: MONOAVOID_CRASH_ONCE=SEED:MARKER_FILE kills this process
-    (once: the marker file records it) when it starts flying course SEED."""
+    """Fault injection for the tests of a failing worker: MONOAVOID_CRASH_ONCE=SEED:MARKER_FILE kills this process
+    (once: the marker file records it) when it starts flying course SEED; MONOAVOID_FAIL_SEED=SEED raises there
+    on every attempt."""
+    if os.environ.get("MONOAVOID_FAIL_SEED") == str(seed):
+        raise RuntimeError(f"injected failure on course seed {seed} (MONOAVOID_FAIL_SEED)")
     spec = os.environ.get("MONOAVOID_CRASH_ONCE")
     if spec:
         crash_seed, marker = spec.split(":", 1)
@@ -125,10 +128,12 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
     def rate(name: str) -> float:
         return outcomes.count(name) / n
 
-    completed = np.array([int(r["steps"]) for r in rows if r["outcome"] == "completed"], float)
-    activations = np.array([int(r["activations"]) for r in rows])
+    # An episode that failed twice (outcome "error") counts in n and in error_rate; it has no flight to count.
+    flown = [r for r in rows if r["outcome"] != "error"]
+    completed = np.array([int(r["steps"]) for r in flown if r["outcome"] == "completed"], float)
+    activations = np.array([int(r["activations"]) for r in flown], dtype=float)
     activated = activations > 0
-    collided_activated = sum(int(r["collided_after_contingency"]) for r in rows)
+    collided_activated = sum(int(r["collided_after_contingency"]) for r in flown)
     return {
         "system": config.system.system,
         "system_config": asdict(config.system),
@@ -142,11 +147,11 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
         "timeout_rate": rate("timeout"),
         "error_rate": rate("error"),
         "contingency_collision_rate": (collided_activated / activated.sum()) if activated.any() else None,
-        "contingency_activation_rate": float(activated.mean()),
-        "activations_per_episode": float(activations.mean()),
-        "handback_alarms_per_episode": _mean_of_known(rows, "handback_alarms"),
-        "releases_per_episode": _mean_of_known(rows, "releases"),
-        "depth_mae_m": _mean_of_known(rows, "depth_mae_m"),
+        "contingency_activation_rate": float(activated.mean()) if flown else None,
+        "activations_per_episode": float(activations.mean()) if flown else None,
+        "handback_alarms_per_episode": _mean_of_known(flown, "handback_alarms"),
+        "releases_per_episode": _mean_of_known(flown, "releases"),
+        "depth_mae_m": _mean_of_known(flown, "depth_mae_m"),
         "episode_length_mean": float(completed.mean()) if len(completed) else None,
         "episode_length_se": float(completed.std(ddof=1) / math.sqrt(len(completed))) if len(completed) > 1 else None,
         "completion_rate_se": math.sqrt(rate("completed") * (1 - rate("completed")) / n),
@@ -209,7 +214,7 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
         if not path.exists():
             raise ValueError(f"{csv_path} holds rows but no {path.name}, so what flew them is unknown; "
                              "evaluate into a new --csv (or delete this one)")
-        saved = json.loads(path.read_text())
+        saved = read_json(path, f"restore it, or evaluate into a new --csv (or delete {csv_path} and it)")
         # A setting added since the rows were flown compares as its default (what flew them then).
         defaults = asdict(SystemConfig())
         changed = [f"system.{k}" for k in sorted(wanted["system"])

@@ -82,5 +82,10 @@ def record_pin(name: str) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    for weights in sys.argv[1:] or list_weights():
+    # Re-pinning is what a retrain needs and nothing else: a bare call re-pinning every network would quietly
+    # make tests/test_regression.py pass whatever changed.
+    names = list_weights() if sys.argv[1:] == ["--all"] else sys.argv[1:]
+    if not names:
+        sys.exit("usage: python -m monoavoid.system.pins NAME [NAME ...] (the networks you retrained), or --all")
+    for weights in names:
         print(weights, len(record_pin(weights)["output"]), "values pinned")

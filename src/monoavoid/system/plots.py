@@ -20,7 +20,7 @@ def plot_controlled_episodes(episodes: Sequence[dict], course: CourseConfig, pat
 
     fig, axes = plt.subplots(len(episodes), 1, figsize=(11, 2.3 * len(episodes)), squeeze=False)
     for ax, episode in zip(axes[:, 0], episodes, strict=True):
-        half = course.track_half_width_m
+        half = episode.get("track_half_width_m", course.track_half_width_m)  # the episode's, where it was drawn
         ax.axhspan(-course.road_half_width_m, course.road_half_width_m, color="0.9", zorder=0)
         for y in (-half, half):
             ax.axhline(y, color="0.3", lw=1, ls="--", zorder=1)

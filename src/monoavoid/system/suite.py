@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from monoavoid.sim.courses import SUITE, course_path
+from monoavoid.sim.courses import SUITE, course_path, load_course
 from monoavoid.system.evaluation import EvaluateConfig, evaluate, json_text, read_rows
 from monoavoid.system.systems import SystemConfig
 from monoavoid.system.workers import check_backend
@@ -174,6 +174,13 @@ def compare_suites(runs: list[SuiteRun], courses: tuple[str, ...] = SUITE,
     partial run does not compare its easy first courses with another's whole set); with `versus` = (A, B) the
     paired change A - B of the completion rate over those seeds, with its standard error. Courses a run has not
     flown show "-"."""
+    labels = [run.label for run in runs]
+    repeated = sorted({label for label in labels if labels.count(label) > 1})
+    if repeated:  # one label, two columns: the table is keyed by label and would show one run twice
+        raise ValueError(f"two runs are labelled {repeated[0]!r}: name them, e.g. A={runs[0].out_dir}:"
+                         f"{runs[0].system} B=OTHER_DIR:{runs[0].system}")
+    for course in courses:
+        load_course(course)  # a typo is an error naming the shipped courses, not a row of "-"
     by_label = {run.label: run for run in runs}
     if versus is not None and not set(versus) <= set(by_label):
         raise ValueError(f"--versus {versus[0]} {versus[1]}: both must be labels of the runs ({sorted(by_label)})")

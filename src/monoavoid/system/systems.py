@@ -7,6 +7,7 @@ map. The CLI, evaluation workers, data collectors, the demo and the tests all bu
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
@@ -21,6 +22,9 @@ from monoavoid.sim.pilots import DepthDodgePilot, StraightPilot
 from monoavoid.sim.rollout import Pilot
 from monoavoid.sim.wrappers import depth_key
 from monoavoid.system.hybrid import HybridPilot
+from monoavoid.weights_io import read_json
+
+log = logging.getLogger(__name__)
 
 SYSTEMS = ("straight", "dodge", "expert-only", "astar-only", "rl", "hybrid-expert", "hybrid-astar")
 """straight: 3 m/s ahead; dodge: a scripted depth-map dodger; expert-only / astar-only: the straight pilot
@@ -115,6 +119,36 @@ class SystemConfig:
         return "rl" if self.system in ("rl", "hybrid-expert", "hybrid-astar") else "straight"
 
 
+def ignored_settings(config: SystemConfig) -> list[str]:
+    """Settings (away from their defaults) that change nothing for the system asked for, each named with its
+    flag and who takes it: the command line refuses them, `make_system` warns (they used to be ignored in
+    silence: `--threshold 0.3 --system rl` flew plain rl)."""
+    defaults = SystemConfig()
+    system = config.system
+    found = []
+    if system in ("rl", "straight", "dodge"):  # the trigger settings pass: a loop over every system sets them
+        for flag, name in (("--expert", "expert"), ("--astar", "astar"), ("--threshold", "threshold"),
+                           ("--collision-weights", "collision_weights")):
+            if getattr(config, name) != getattr(defaults, name):
+                found.append(f"{flag} is for the systems that hand over (hybrid-expert, hybrid-astar, expert-only, "
+                             f"astar-only); {system} flies alone")
+    if config.expert != defaults.expert and system in ("hybrid-astar", "astar-only"):
+        found.append(f"--expert is for hybrid-expert and expert-only; {system}'s contingency is A* (--astar)")
+    if config.astar != defaults.astar and system in ("hybrid-expert", "expert-only"):
+        found.append(f"--astar is for hybrid-astar and astar-only; {system}'s contingency is the expert")
+    if config.trigger == "corridor" and (config.threshold != defaults.threshold or config.collision_weights):
+        found.append("--threshold and --collision-weights set the learned trigger; --trigger corridor uses "
+                     "--trigger-range")
+    if config.trigger != "corridor" and config.trigger_range_m != defaults.trigger_range_m:
+        found.append("--trigger-range is for --trigger corridor")
+    if config.policy_weights is not None and system not in ("rl", "hybrid-expert", "hybrid-astar"):
+        found.append(f"--policy-weights is for the systems with the RL pilot (rl, hybrid-expert, hybrid-astar); "
+                     f"{system} flies none")
+    if config.depth_weights is not None and config.depth == "true":
+        found.append("--depth-weights sets the depth CNN; with --depth true nothing reads it")
+    return found
+
+
 def depth_weights_for(config: SystemConfig) -> str | None:
     """The depth CNN a system flies on (None on true depth): the one asked for; else, around the RL pilot, the
     one its policy was trained on (its sidecar's `config.depth_weights`), so that a policy trained on another CNN
@@ -124,12 +158,10 @@ def depth_weights_for(config: SystemConfig) -> str | None:
     if config.depth_weights:
         return config.depth_weights
     if config.nominal == "rl":
-        import json
-
         policy = weights_path(config.policy_weights or DEFAULT_POLICY[config.depth])
         sidecar = policy.with_suffix(".json")
-        trained_on = (json.loads(sidecar.read_text()).get("config", {}).get("depth_weights")
-                      if sidecar.exists() else None)
+        remedy = f"restore it (git checkout -- {sidecar}, in a source checkout) or retrain the policy"
+        trained_on = (read_json(sidecar, remedy).get("config", {}).get("depth_weights") if sidecar.exists() else None)
         if trained_on:
             return str(trained_on)
     return DEFAULT_DEPTH
@@ -193,5 +225,7 @@ def make_system(name: str | SystemConfig = "hybrid-expert", depth: str | None = 
     if course is not None and not isinstance(course, EnvConfig):
         options["course"] = str(course)
     config = replace(name, **options) if isinstance(name, SystemConfig) else SystemConfig(system=name, **options)
+    for ignored in ignored_settings(config):  # the command line refuses these; here a caller may mean well
+        log.warning("%s: ignored", ignored)
     env = _env(config, course if isinstance(course, EnvConfig) else None, render_mode)
     return env, _pilot(config, env.unwrapped.config)

@@ -15,7 +15,7 @@ def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: int = 10) -
     path = Path(path)
     if path.suffix not in (".mp4", ".gif"):
         raise ValueError(f"video path must end in .mp4 or .gif, got {path.name!r}")
-    if not frames:
+    if len(frames) == 0:  # not `not frames`: an array of frames has no truth value
         raise ValueError("no frames to write")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp" + path.suffix)

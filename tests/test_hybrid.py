@@ -86,6 +86,8 @@ def test_the_guard_restarts_the_contingency_on_an_alarm_at_hand_back_and_counts_
     assert pilot.log.controller == ["contingency"] * 4 + ["nominal"] + ["contingency"] * 2
     # the last alarm came two steps after a clean hand-back: an activation, not the guard firing
     assert pilot.log.activations == 3 and pilot.log.handback_alarms == 1 and pilot.log.releases == 0
+    # each activation's first step, the guard's restart too (the A* plots place each one's plans from it)
+    assert pilot.log.activation_steps == [0, 2, 5]
 
 
 def test_the_hand_back_cap_lets_the_nominal_pilot_fly_unchecked_after_n_alarms_in_a_row():

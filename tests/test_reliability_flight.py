@@ -55,6 +55,16 @@ def test_the_improved_expert_does_not_take_a_nan_block_for_a_false_alarm():
         assert np.all(np.isfinite(action))
 
 
+@pytest.mark.parametrize("expert_class", [PaperExpert, ImprovedExpert])
+def test_an_expert_yawed_over_a_radian_turns_home_instead_of_raising(expert_class):
+    depth = depth_map(AHEAD, 6.0)
+    expert = expert_class()
+    expert.start(obs_for(depth, yaw=1.2))
+    for _ in range(3):
+        action = expert.act(obs_for(depth, yaw=1.2))  # raised "|yaw rate| <= 1.0 rad/s" before
+        assert np.all(np.isfinite(action)) and action[2] < 0  # turning back towards the street's heading
+
+
 def test_the_astar_planner_does_not_fly_forward_into_a_nan_block():
     planner = AStarPlanner()
     for depth in (depth_map(AHEAD, 0.5), depth_map(AHEAD, np.nan)):

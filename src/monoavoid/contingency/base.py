@@ -77,4 +77,6 @@ def fly_world(vx: float, vy: float, yaw: float, yaw_rate: float = 0.0, limit_mps
     if norm > limit_mps:
         vx, vy = vx * limit_mps / norm, vy * limit_mps / norm
     forward, lateral = world_to_body(vx, vy, yaw)
-    return velocity_action(float(np.clip(forward, -3.9, 3.9)), float(np.clip(lateral, -2.9, 2.9)), yaw_rate)
+    # the yaw rate clipped to what velocity_action takes (an expert turning home from a yaw over 1 rad raised)
+    return velocity_action(float(np.clip(forward, -3.9, 3.9)), float(np.clip(lateral, -2.9, 2.9)),
+                           float(np.clip(yaw_rate, -1.0, 1.0)))

@@ -338,9 +338,13 @@ def record_episodes(system: SystemConfig, seeds: list[int]) -> list[dict]:
             xy, controllers = episode["xy"], episode["controllers"]
             contingency = getattr(pilot, "contingency", None)
             if isinstance(contingency, AStarPlanner):
-                # World x where each activation began (the planner dead-reckons x from there).
-                starts = [xy[i, 0] for i in range(len(controllers))
-                          if controllers[i] == "contingency" and (i == 0 or controllers[i - 1] != "contingency")]
+                # World x where each activation began (the planner dead-reckons x from there): from the hybrid's
+                # log, since an activation restarted at once (the hand-back guard, the step limit) runs on from
+                # the last with no nominal step between them.
+                steps = pilot.log.activation_steps if hasattr(pilot, "log") else [
+                    i for i in range(len(controllers))
+                    if controllers[i] == "contingency" and (i == 0 or controllers[i - 1] != "contingency")]
+                starts = [xy[i, 0] for i in steps]
                 first = contingency.activations - len(starts)
                 for plan in contingency.all_plans:
                     k = plan.activation - first

@@ -31,8 +31,10 @@ class CollisionPredictor(Protocol):
 @dataclass
 class StepLog:
     controller: list[str] = field(default_factory=list)  # "nominal" or "contingency", per step
-    probability: list[float] = field(default_factory=list)  # NaN while the contingency flies
+    # per step; NaN on the contingency's steps but the first of each activation, which logs the alarm's probability
+    probability: list[float] = field(default_factory=list)
     activations: int = 0
+    activation_steps: list[int] = field(default_factory=list)  # the step each activation began (two may touch)
     handback_alarms: int = 0  # activations that began the step after a hand-back (the guard firing)
     releases: int = 0  # times the cap let the nominal pilot fly unchecked
 
@@ -104,6 +106,7 @@ class HybridPilot:
                 self.in_contingency = True
                 self._contingency_steps = 0
                 self.log.activations += 1
+                self.log.activation_steps.append(len(self.log.controller))
                 self.contingency.start(obs)
             else:
                 if hasattr(self.contingency, "observe"):

@@ -74,3 +74,21 @@ def test_the_hybrid_options_default_as_the_system_does():
 
     system = SystemConfig()
     assert HybridOptions().hybrid_options() == {name: getattr(system, name) for name in HybridOptions().hybrid_options()}
+
+
+def test_the_rounds_fly_the_nominal_pilot_asked_for(tmp_path):
+    """A predictor is for the pilot it was trained beside: the rounds' flights and validations fly the policy
+    given, and a folder collected beside another pilot is not resumed with this one."""
+    from monoavoid.registry import weights_path
+    from monoavoid.system.collect_collision import CollectCollisionConfig, _check_manifest
+    from monoavoid.system.safety_rounds import SafetyRoundsConfig, _hybrid
+
+    rounds = SafetyRoundsConfig(system="hybrid-expert", policy_weights="policy_l20")
+    assert _hybrid(rounds, "w.safetensors").policy_weights == "policy_l20"
+    _check_manifest(tmp_path, CollectCollisionConfig(hybrid="hybrid-expert", policy_weights="policy_l20",
+                                                     out_dir=str(tmp_path)))
+    with pytest.raises(ValueError, match="policy_weights"):
+        _check_manifest(tmp_path, CollectCollisionConfig(hybrid="hybrid-expert", out_dir=str(tmp_path)))
+    assert weights_path("policy_l20").exists()
+    with pytest.raises(ValueError, match="flies none"):
+        SafetyRoundsConfig(system="expert-only", policy_weights="policy_l20")

@@ -502,7 +502,8 @@ def _train_safety(args: argparse.Namespace) -> int:
 
     config = SafetyRoundsConfig(system=args.system, rounds=args.rounds, episodes=args.episodes,
                                 val_episodes=args.val_episodes, open_loop_data=tuple(args.open_loop_data),
-                                initial_weights=args.initial_weights, depth=args.depth, course=args.course,
+                                initial_weights=args.initial_weights, policy_weights=args.policy_weights,
+                                depth=args.depth, course=args.course,
                                 counterfactual=not args.observed_only, label_every=args.label_every,
                                 history=args.history, ema=args.ema, batches=args.batches, out_dir=args.out,
                                 workers=args.workers, backend=args.backend, address=args.address,
@@ -533,6 +534,8 @@ def _add_train_safety(sub) -> None:
     safety.add_argument("--open-loop-data", nargs="+", default=["data/collision_rl"],
                         help="round 0's data: collect-collision folders of the pilot flying alone")
     safety.add_argument("--initial-weights", help="round 0's predictor (default: shipped)")
+    safety.add_argument("--policy-weights", help="the nominal RL pilot the hybrid guards (name or path; default: "
+                                                 "shipped); the rounds fly it")
     safety.add_argument("--depth", choices=["estimated", "true"], default="estimated")
     safety.add_argument("--batches", type=int, default=20_000, help="training batches per round")
     safety.add_argument("--observed-only", action="store_true",

@@ -52,6 +52,9 @@ class SafetyRoundsConfig(HybridOptions):
     """Round 0's data: the nominal pilot flying alone (`collect-collision --pilot rl`)."""
     initial_weights: str | None = None
     """Round 0's predictor (default: the shipped one for the system's nominal pilot)."""
+    policy_weights: str | None = None
+    """The nominal RL pilot the hybrid guards (name or path; default: the shipped one). The rounds' flights and
+    validations fly it: a predictor is for the pilot it was trained beside."""
     depth: str = "estimated"
     course: str = "paper"
     counterfactual: bool = True
@@ -76,6 +79,8 @@ class SafetyRoundsConfig(HybridOptions):
         if self.system not in HYBRIDS:
             raise ValueError(f"system must be one of {', '.join(HYBRIDS)}, got {self.system!r}")
         _hybrid(self)  # the hybrid's options are checked now, not hours in
+        if self.policy_weights is not None and SystemConfig(system=self.system).nominal != "rl":
+            raise ValueError(f"policy_weights sets the RL pilot; {self.system} flies none (leave it out)")
         if self.rounds < 0 or self.episodes < 1 or self.val_episodes < 1 or self.batches < 1:
             raise ValueError("rounds must be >= 0 and episodes, val_episodes and batches >= 1")
         if self.label_every < 1 or (self.label_every > 1 and not self.counterfactual):
@@ -87,8 +92,8 @@ class SafetyRoundsConfig(HybridOptions):
 
 def _hybrid(config: SafetyRoundsConfig, weights: str | None = None) -> SystemConfig:
     """The hybrid the rounds fly, guarded by `weights`."""
-    return SystemConfig(system=config.system, depth=config.depth, collision_weights=weights, course=config.course,
-                        **config.hybrid_options())
+    return SystemConfig(system=config.system, depth=config.depth, policy_weights=config.policy_weights,
+                        collision_weights=weights, course=config.course, **config.hybrid_options())
 
 
 def _training_config(config: SafetyRoundsConfig, data: tuple[str, ...], out_dir: str) -> TrainCollisionConfig:
@@ -135,7 +140,8 @@ def train_safety(config: SafetyRoundsConfig, progress: Callable[[str], None] | N
         folder = out / f"data_round{k}"
         say(f"round {k}: {config.system} with {weights} flies {config.episodes} courses into {folder}")
         collected = collect_collision(CollectCollisionConfig(
-            hybrid=config.system, collision_weights=weights, counterfactual=config.counterfactual,
+            hybrid=config.system, policy_weights=config.policy_weights, collision_weights=weights,
+            counterfactual=config.counterfactual,
             label_every=config.label_every, episodes=config.episodes, seed=config.seed + (k - 1) * config.episodes,
             out_dir=str(folder),
             depth=config.depth, course=config.course, workers=config.workers, backend=config.backend,

@@ -92,3 +92,24 @@ def test_the_rounds_fly_the_nominal_pilot_asked_for(tmp_path):
     assert weights_path("policy_l20").exists()
     with pytest.raises(ValueError, match="flies none"):
         SafetyRoundsConfig(system="expert-only", policy_weights="policy_l20")
+
+
+def test_the_default_predictor_is_the_one_trained_beside_the_pilot_and_the_hybrid(tmp_path):
+    """A policy's sidecar names the predictors trained beside it, per hybrid or for the pilot alone; a policy
+    that names none gets the shipped `collision_rl`, and an explicit predictor always wins."""
+    import shutil
+
+    from monoavoid.registry import DEFAULT_PREDICTOR, GUARDED_BY, default_predictor, weights_path
+    from monoavoid.system.systems import SystemConfig, predictor_for
+
+    policy = tmp_path / "pilot.safetensors"
+    shutil.copy(weights_path("policy_l20"), policy)
+    sidecar = json.loads(weights_path("policy_l20").with_suffix(".json").read_text())
+    sidecar.pop(GUARDED_BY, None)
+    policy.with_suffix(".json").write_text(json.dumps(sidecar))
+    assert default_predictor("rl", "hybrid-expert", policy) == DEFAULT_PREDICTOR["rl"]
+    sidecar[GUARDED_BY] = {"hybrid-expert": "collision_he", "rl": "collision_alone"}
+    policy.with_suffix(".json").write_text(json.dumps(sidecar))
+    assert predictor_for(SystemConfig(system="hybrid-expert", policy_weights=str(policy))) == "collision_he"
+    assert predictor_for(SystemConfig(system="hybrid-astar", policy_weights=str(policy))) == "collision_alone"
+    assert default_predictor("straight", "expert-only") == DEFAULT_PREDICTOR["straight"]

@@ -240,7 +240,7 @@ def _train_collision(args: argparse.Namespace) -> int:
 
 
 def _eval_collision(args: argparse.Namespace) -> int:
-    from monoavoid.registry import DEFAULT_PREDICTOR
+    from monoavoid.registry import default_predictor
     from monoavoid.safety.data import load_collision_data
     from monoavoid.safety.evaluation import collision_figure, evaluate_collision, load_net
     from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
@@ -259,7 +259,7 @@ def _eval_collision(args: argparse.Namespace) -> int:
     if args.data is None or (len(data_dirs) == 1 and not any(Path(data_dirs[0]).glob("shard_*.npz"))):
         collect_collision(CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed,
                                                  out_dir=data_dirs[0], workers=args.workers, course=args.course))
-    weights = args.weights or DEFAULT_PREDICTOR[args.pilot]
+    weights = args.weights or default_predictor(args.pilot)
     figures, _ = evaluate_collision(load_net(weights), load_collision_data(*data_dirs), seed=args.seed,
                                     batches=args.batches, threshold=args.threshold)
     figures.update(weights=str(weights), data_dir=", ".join(map(str, data_dirs)), seed=args.seed)

@@ -16,7 +16,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from monoavoid.weights_io import WeightsError, load_tensors
+from monoavoid.weights_io import WeightsError, load_tensors, read_json
 
 PACKAGE_DIR = Path(str(resources.files("monoavoid") / "weights"))
 EXTRAS_DIR = Path(__file__).resolve().parents[2] / "extras" / "weights"
@@ -27,6 +27,9 @@ and the lambda-20 policy trained on true depth."""
 DEFAULT_PREDICTOR = {"rl": "collision_rl", "straight": "collision_straight"}
 """The collision predictor guarding each nominal pilot, trained on that pilot's flights."""
 DEFAULT_DEPTH = "depth"
+GUARDED_BY = "guarded_by"
+"""A policy sidecar's key: {system or "rl": predictor name}, the predictors trained beside that pilot (for the
+hybrid named, or for the pilot flying alone)."""
 
 _KINDS = (("collision_", "collision predictor"), ("policy", "rainbow policy"), ("depth", "depth cnn"))
 
@@ -64,6 +67,23 @@ def weights_path(name_or_path: str | Path) -> Path:
             return candidate
     raise WeightsError(f"no weights named {text!r}; registered: {', '.join(list_weights())} "
                        "(or pass a path to a .safetensors file)")
+
+
+def default_predictor(nominal: str, system: str | None = None, policy_weights: str | Path | None = None,
+                      depth: str = "estimated") -> str:
+    """The collision predictor that guards a nominal pilot unless one is asked for. A predictor is for the pilot
+    (and the hybrid) it was trained beside, so for the RL pilot it is the one the policy's sidecar names
+    (`GUARDED_BY`: for this `system`, else for the pilot alone), and only a policy that names none gets
+    DEFAULT_PREDICTOR's."""
+    if nominal == "rl":
+        policy = weights_path(policy_weights or DEFAULT_POLICY[depth])
+        sidecar = policy.with_suffix(".json")
+        if sidecar.is_file():
+            guarded = read_json(sidecar, "restore it, or retrain the policy").get(GUARDED_BY) or {}
+            for key in (system, "rl"):
+                if key in guarded:
+                    return str(guarded[key])
+    return DEFAULT_PREDICTOR[nominal]
 
 
 @dataclass(frozen=True)

@@ -20,14 +20,22 @@ from typing import Any
 import numpy as np
 
 from monoavoid.features import feature_vector
-from monoavoid.registry import DEFAULT_POLICY, DEFAULT_PREDICTOR, weights_path
+from monoavoid.registry import DEFAULT_POLICY, weights_path
 from monoavoid.safety.data import load_collision_data, shard_name, shard_ok
 from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.sim.courses import course_path, course_values
 from monoavoid.sim.rollout import rollout
 from monoavoid.sim.wrappers import depth_key
 from monoavoid.system.closed_loop import fly_hybrid_and_record
-from monoavoid.system.systems import DEPTHS, HYBRID_OPTIONS, HybridOptions, SystemConfig, depth_weights_for, make_system
+from monoavoid.system.systems import (
+    DEPTHS,
+    HYBRID_OPTIONS,
+    HybridOptions,
+    SystemConfig,
+    depth_weights_for,
+    make_system,
+    predictor_for,
+)
 from monoavoid.system.workers import check_backend, run_tasks
 from monoavoid.weights_io import changed_digests, read_json, weights_digests
 
@@ -166,7 +174,7 @@ def _resolved(config: CollectCollisionConfig) -> dict:
     values["policy_weights"] = str(policy.resolve()) if config.pilot == "rl" else None
     depth = depth_weights_for(config.system)
     values["depth_weights"] = str(weights_path(depth).resolve()) if depth is not None else None
-    values["collision_weights"] = (str(weights_path(config.collision_weights or DEFAULT_PREDICTOR[config.pilot])
+    values["collision_weights"] = (str(weights_path(config.collision_weights or predictor_for(config.system))
                                        .resolve()) if config.hybrid is not None else None)
     return values
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from monoavoid.sim.courses import load_course
 from monoavoid.sim.rollout import rollout
-from monoavoid.system.systems import SystemConfig, depth_weights_for, make_system
+from monoavoid.system.systems import SystemConfig, depth_weights_for, make_system, predictor_for
 from monoavoid.system.workers import check_backend, run_tasks
 from monoavoid.weights_io import atomic_write_text, changed_digests, git_revision, read_json, weights_digests
 
@@ -189,7 +189,7 @@ def markdown_table(summary: dict) -> str:
 def resolved_settings(config: EvaluateConfig) -> dict:
     """What the rows of a CSV depend on: the system with every weights file spelled out (so that a default and
     its path compare equal) and the first course seed. A resume with other settings is refused."""
-    from monoavoid.registry import DEFAULT_POLICY, DEFAULT_PREDICTOR, weights_path
+    from monoavoid.registry import DEFAULT_POLICY, weights_path
 
     system = asdict(config.system)
     depth = depth_weights_for(config.system)
@@ -198,7 +198,7 @@ def resolved_settings(config: EvaluateConfig) -> dict:
                                     .resolve()) if config.system.nominal == "rl" else None)
     learned = config.system.trigger == "learned" and config.system.system not in ("rl", "straight", "dodge")
     system["collision_weights"] = (str(weights_path(config.system.collision_weights
-                                                    or DEFAULT_PREDICTOR[config.system.nominal]).resolve())
+                                                    or predictor_for(config.system)).resolve())
                                    if learned else None)
     digests = weights_digests({role: system[f"{role}_weights"] for role in ("depth", "policy", "collision")})
     return {"system": system, "seed": config.seed, "course": load_course(config.system.course).to_dict(),

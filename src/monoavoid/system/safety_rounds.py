@@ -22,11 +22,11 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from monoavoid.registry import DEFAULT_PREDICTOR, weights_path
+from monoavoid.registry import weights_path
 from monoavoid.safety.training import TrainCollisionConfig, train_collision
 from monoavoid.system.collect_collision import HYBRIDS, CollectCollisionConfig, collect_collision
 from monoavoid.system.evaluation import EvaluateConfig, evaluate
-from monoavoid.system.systems import HybridOptions, SystemConfig
+from monoavoid.system.systems import HybridOptions, SystemConfig, predictor_for
 from monoavoid.system.workers import check_backend
 from monoavoid.weights_io import atomic_write_text, git_revision
 
@@ -122,8 +122,7 @@ def train_safety(config: SafetyRoundsConfig, progress: Callable[[str], None] | N
     """Run (or resume) rounds 0..K; write OUT/rounds.json after each; return it."""
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    nominal = SystemConfig(system=config.system).nominal
-    weights = str(weights_path(config.initial_weights or DEFAULT_PREDICTOR[nominal]))
+    weights = str(weights_path(config.initial_weights or predictor_for(_hybrid(config))))
     report: dict = {"config": asdict(config), "choice_rule": CHOICE_RULE, "git_revision": git_revision(),
                     "rounds": []}
 

@@ -14,7 +14,7 @@ from typing import Any
 from monoavoid.contingency.astar import AStarPlanner
 from monoavoid.contingency.expert import make_expert
 from monoavoid.contingency.trigger import CorridorTrigger
-from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_POLICY, DEFAULT_PREDICTOR, weights_path
+from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_POLICY, default_predictor, weights_path
 from monoavoid.sim.config import EnvConfig
 from monoavoid.sim.courses import load_course
 from monoavoid.sim.env import StreetCourseEnv
@@ -149,6 +149,12 @@ def ignored_settings(config: SystemConfig) -> list[str]:
     return found
 
 
+def predictor_for(config: SystemConfig) -> str:
+    """The predictor a system's learned trigger reads unless one is asked for: the one trained beside its pilot
+    (`registry.default_predictor`)."""
+    return default_predictor(config.nominal, config.system, config.policy_weights, config.depth)
+
+
 def depth_weights_for(config: SystemConfig) -> str | None:
     """The depth CNN a system flies on (None on true depth): the one asked for; else, around the RL pilot, the
     one its policy was trained on (its sidecar's `config.depth_weights`), so that a policy trained on another CNN
@@ -187,7 +193,7 @@ def _trigger(config: SystemConfig, env_config: EnvConfig, key: str) -> Any:
         return CorridorTrigger(env_config, depth_key=key, range_m=config.trigger_range_m)
     from monoavoid.safety.predictor import LearnedPredictor
 
-    return LearnedPredictor(config.collision_weights or DEFAULT_PREDICTOR[config.nominal], depth_key=key)
+    return LearnedPredictor(config.collision_weights or predictor_for(config), depth_key=key)
 
 
 def _pilot(config: SystemConfig, env_config: EnvConfig) -> Pilot:

@@ -68,6 +68,7 @@ def test_the_hybrids_own_flights_label_the_censored_steps(tmp_path):
     observed = load_collision_data(tmp_path / "safety", labels="failure")
     counterfactual = load_collision_data(tmp_path / "safety", labels="failure", counterfactual=True)
     assert observed.labels.shape == counterfactual.labels.shape
+    assert np.all(observed.track_half_width == 5.0)  # kept per step, for a predictor reading the track's edges
     with pytest.raises(ValueError, match="need a hybrid"):
         CollectCollisionConfig(counterfactual=True)
 

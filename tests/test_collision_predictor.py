@@ -194,6 +194,7 @@ def test_collection_resumes_and_refuses_other_settings(tmp_path):
     assert sizes["episodes"] == 2 and sizes["collisions"] >= 1
     first = load_collision_data(tmp_path)
     assert first.features.shape[1] == 160 and set(first.actions.tolist()) == {1}  # straight = FORWARD
+    assert np.all(first.track_half_width == 5.0)  # the paper's track, kept per step for the "track" inputs
     (tmp_path / "shard_00001.npz").unlink()  # as if killed before the second shard landed
     (tmp_path / "shard_00000.npz").touch()  # the kept shard is not rewritten
     mtime = (tmp_path / "shard_00000.npz").stat().st_mtime_ns
@@ -371,3 +372,58 @@ def test_a_collection_resume_refuses_a_policy_retrained_in_place(tmp_path):
     retrain_in_place(policy)
     with pytest.raises(ValueError, match="other policy weights"):
         _check_manifest(tmp_path / "d", config)
+
+
+def _edge_shards(folder, episodes=40):
+    """Every episode drifts to p_y = 3 m; on a narrow track (3.2 m, even episodes) that leaves it, on a wide one
+    (6 m) it does not. The 160-vector is the same for both: only the track's width tells them apart."""
+    folder.mkdir(parents=True, exist_ok=True)
+    n = 30
+    parts = []
+    for e in range(episodes):
+        features = np.zeros((n, 160), np.float32)
+        features[:, 144] = np.linspace(0, 3.0, n) / 5  # p_y / KINEMATICS_SCALE[0]
+        narrow = e % 2 == 0
+        parts.append({"features": features, "actions": np.ones(n, np.int8), "collided": np.zeros(n, bool),
+                      "episode": np.full(n, e, np.int64), "step": np.arange(n, dtype=np.int32),
+                      "track_half_width": np.full(n, 3.2 if narrow else 6.0, np.float32),
+                      "outcome": np.array(["out_of_bounds" if narrow else "completed"])})
+    np.savez(folder / "shard_00000.npz", **{k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
+
+
+def test_a_predictor_reading_the_track_edges_warns_where_the_paper_vector_cannot(tmp_path):
+    """Leaving a track of unknown width: with inputs "track" the predictor separates the failing drifts from the
+    harmless ones (the paper's vector holds nothing that can), reads the edges in flight as it did in training,
+    and is refused data that lack the track's width."""
+    from monoavoid.features import policy_features
+    from monoavoid.safety.data import load_collision_data
+    from monoavoid.safety.evaluation import evaluate_collision, load_net
+    from monoavoid.safety.predictor import LearnedPredictor
+    from monoavoid.safety.training import TrainCollisionConfig, network_inputs, train_collision
+    from monoavoid.sim.actions import velocity_action
+
+    _edge_shards(tmp_path / "data")
+    data = load_collision_data(tmp_path / "data", labels="failure")
+    ap = {}
+    for inputs in ("paper", "track"):
+        train_collision(TrainCollisionConfig(data=(str(tmp_path / "data"),), out_dir=str(tmp_path / inputs),
+                                             batches=400, eval_every=200, val_fraction=0.25, labels="failure",
+                                             inputs=inputs))
+        net = load_net(tmp_path / inputs / "best.safetensors")
+        assert net.inputs == inputs
+        ap[inputs] = evaluate_collision(net, data, batches=100)[0]["natural"]["average_precision"]
+    assert ap["track"] > 0.95 and ap["paper"] < 0.8, ap
+    # In flight: the frame the predictor builds from an observation is the one it was trained on.
+    net = load_net(tmp_path / "track" / "best.safetensors")
+    kinematics = np.zeros(16, np.float32)
+    kinematics[0] = 3.0
+    obs = {"depth_estimate": np.zeros((9, 16), np.float32), "kinematics": kinematics,
+           "track_half_width": np.array([3.2], np.float32)}
+    trained_frame = network_inputs(net, data)[29]  # episode 0's last step: p_y 3 m on the 3.2 m track
+    flown_frame = policy_features(obs["depth_estimate"], obs, "track")
+    np.testing.assert_allclose(flown_frame[144:], trained_frame[144:], atol=1e-6)
+    predictor = LearnedPredictor(tmp_path / "track" / "best.safetensors")
+    assert predictor.probability(obs, velocity_action(3.0, 0.0)) > 0.5  # forward, the action of the data
+    synthetic_collision_shards(tmp_path / "old")  # a collection from before the width was kept
+    with pytest.raises(ValueError, match="track half width"):
+        network_inputs(net, load_collision_data(tmp_path / "old"))

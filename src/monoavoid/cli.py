@@ -231,7 +231,7 @@ def _train_collision(args: argparse.Namespace) -> int:
                                   batches=args.batches, lr=args.lr, seed=args.seed, eval_every=args.eval_every,
                                   history=args.history, select_by=args.select_by, batch_size=args.batch_size,
                                   members=args.members, ema=args.ema, labels=args.labels,
-                                  counterfactual=args.counterfactual)
+                                  counterfactual=args.counterfactual, inputs=args.inputs)
     summary = train_collision(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("data", "best_score", "best_batches", "wall_s")}, indent=2))
     if args.export:
@@ -505,7 +505,8 @@ def _train_safety(args: argparse.Namespace) -> int:
                                 initial_weights=args.initial_weights, policy_weights=args.policy_weights,
                                 depth=args.depth, course=args.course,
                                 counterfactual=not args.observed_only, label_every=args.label_every,
-                                history=args.history, ema=args.ema, batches=args.batches, out_dir=args.out,
+                                history=args.history, ema=args.ema, inputs=args.inputs, batches=args.batches,
+                                out_dir=args.out,
                                 workers=args.workers, backend=args.backend, address=args.address,
                                 **_hybrid_options(args))
     report = train_safety(config, progress=print)
@@ -521,6 +522,12 @@ def _add_label_every_flag(parser) -> None:
     parser.add_argument("--label-every", type=int, default=1, metavar="K",
                         help="counterfactual labels on every K-th contingency-flown step of an activation only (the "
                              "first always; the others are left out of training; default 1: all)")
+
+
+def _add_predictor_inputs_flag(parser) -> None:
+    parser.add_argument("--inputs", choices=["paper", "track"], default="paper",  # features.POLICY_INPUTS
+                        help="what each frame holds: the paper's 160-vector, or 'track': + the distances to the "
+                             "track's edges (data collected since the track's width is kept)")
 
 
 def _add_train_safety(sub) -> None:
@@ -545,6 +552,7 @@ def _add_train_safety(sub) -> None:
                         help="the predictor's earlier frames, in steps back (e.g. 10,20); 'none': the paper's one")
     safety.add_argument("--ema", type=float, default=0.0,
                         help="keep and validate a moving average of the weights with this decay per batch (0: off)")
+    _add_predictor_inputs_flag(safety)
     safety.add_argument("--out", default="runs/safety")
     _add_course_flag(safety)
     _add_hybrid_flags(safety)
@@ -761,6 +769,7 @@ def _add_collision_commands(sub) -> None:
     train_c.add_argument("--labels", choices=["collision", "failure"], default="collision",
                          help="what a positive step warns of: a collision within the horizon (the paper's), or "
                               "any failure (a collision or out of bounds)")
+    _add_predictor_inputs_flag(train_c)
     train_c.add_argument("--counterfactual", action="store_true",
                          help="label the steps a hand-over censored by the stored counterfactual flights")
     train_c.add_argument("--export", help="also copy the best weights (+ sidecar) here, "

@@ -35,6 +35,16 @@ def edge_features(kinematics: np.ndarray, track_half_width_m: np.ndarray) -> np.
     return np.clip(np.concatenate([half - p_y, half + p_y], axis=-1) / EDGE_SCALE_M, -5, 5).astype(np.float32)
 
 
+def with_track_edges(vectors: np.ndarray, track_half_width_m: np.ndarray) -> np.ndarray:
+    """(N, 160) paper vectors (as collected) and (N,) half widths -> (N, 162): the "track" set, its edges from the
+    vector's own p_y (entry 144, normalised by KINEMATICS_SCALE[0]), as `policy_features` makes them in flight."""
+    p_y = np.asarray(vectors, np.float32)[:, 144:145] * KINEMATICS_SCALE[0]
+    kinematics = np.zeros((len(p_y), len(KINEMATICS_SCALE)), np.float32)
+    kinematics[:, :1] = p_y
+    edges = edge_features(kinematics, np.asarray(track_half_width_m, np.float32).reshape(-1, 1))
+    return np.concatenate([np.asarray(vectors, np.float32), edges], axis=1)
+
+
 def check_policy_inputs(inputs: str) -> int:
     """The vector length of a policy input set, or ValueError naming the known ones."""
     if inputs not in POLICY_INPUTS:

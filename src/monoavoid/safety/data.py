@@ -4,7 +4,9 @@ horizon can change without recollecting.
 
 A shard (`shard_NNNNN.npz`) holds whole episodes: per step the 160-vector the pilot saw (`features`), the paper
 action nearest to what it flew (`actions`), whether that step ended in a collision (`collided`), the course seed
-(`episode`) and the step index (`step`); and one `outcome` per episode. A hybrid's shards (`collect-collision
+(`episode`), the step index (`step`) and the episode's track half width (`track_half_width`, metres: what a
+predictor reading the track's edges needs; shards from before it was kept lack it); and one `outcome` per
+episode. A hybrid's shards (`collect-collision
 --system S`) also hold `cf`: the counterfactual label of each censored step (system/closed_loop.py), `CF_NONE`
 where none is needed, `CF_SKIPPED` where the collector passed over a censored step (`--label-every`).
 """
@@ -23,6 +25,13 @@ CF_NONE = -1
 """`cf` of a step whose real outcome is the nominal pilot's own (not censored): its observed label stands."""
 CF_SKIPPED = -2
 """`cf` of a censored step the collector left unlabelled (`label_every` > 1): no label is known for it."""
+
+
+def track_half_width_of(obs: dict[str, np.ndarray]) -> float:
+    """The observation's track half width (metres), as a shard keeps it; NaN from an env that does not give one
+    (a predictor reading the track's edges then refuses the data, naming why)."""
+    width = obs.get("track_half_width")
+    return float(np.asarray(width).reshape(-1)[0]) if width is not None else float("nan")
 
 
 def shard_name(index: int) -> str:
@@ -57,6 +66,7 @@ class CollisionData:
     known: np.ndarray  # [N] bool: the label is known (False: a censored step left unlabelled, `CF_SKIPPED`)
     """Frames of unknown label stay in the data (they are the history of the frames after them) but are never
     trained or scored on."""
+    track_half_width: np.ndarray  # [N] float32 metres; NaN where the shard did not keep it (older collections)
 
     @property
     def episodes(self) -> int:
@@ -66,7 +76,7 @@ class CollisionData:
         seeds = set(np.unique(self.episode[mask]).tolist())
         return CollisionData(self.features[mask], self.actions[mask], self.collided[mask], self.episode[mask],
                              self.step[mask], self.labels[mask], {s: o for s, o in self.outcomes.items() if s in seeds},
-                             self.known[mask])
+                             self.known[mask], self.track_half_width[mask])
 
 
 FAILURES = {"collision": ("collision",), "failure": ("collision", "out_of_bounds")}
@@ -84,6 +94,7 @@ def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS, labels:
         raise ValueError(f"counterfactual labels say whether the nominal pilot's flight failed (a collision or out of "
                          f"bounds) within {HORIZON_STEPS} steps: use them with labels='failure' and that horizon")
     cf_parts: list[np.ndarray] = []
+    width_parts: list[np.ndarray] = []
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("features", "actions", "collided", "episode", "step")}
     outcomes: dict[int, str] = {}
     for source, folder in enumerate(dirs):
@@ -99,8 +110,11 @@ def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS, labels:
             with np.load(file) as shard:
                 for key in parts:
                     parts[key].append(shard[key])
+                n = len(shard["features"])
+                width_parts.append(shard["track_half_width"].astype(np.float32) if "track_half_width" in shard
+                                   else np.full(n, np.nan, np.float32))
                 if counterfactual:  # a shard without them (a pilot flying alone: nothing censored) keeps its own
-                    cf_parts.append(shard["cf"] if "cf" in shard else np.full(len(shard["features"]), CF_NONE, np.int8))
+                    cf_parts.append(shard["cf"] if "cf" in shard else np.full(n, CF_NONE, np.int8))
                 parts["episode"][-1] = parts["episode"][-1] + (source << SOURCE_SHIFT)
                 episode = parts["episode"][-1]
                 starts = np.flatnonzero(np.r_[True, np.diff(episode) != 0])
@@ -125,4 +139,4 @@ def load_collision_data(*dirs: str | Path, horizon: int = HORIZON_STEPS, labels:
         positive = np.where(cf >= 0, cf == 1, positive)
         known = cf != CF_SKIPPED
     return CollisionData(arrays["features"], arrays["actions"].astype(np.int64), arrays["collided"].astype(bool),
-                         arrays["episode"], arrays["step"], positive, outcomes, known)
+                         arrays["episode"], arrays["step"], positive, outcomes, known, np.concatenate(width_parts))

@@ -6,7 +6,10 @@ with the one-hot of the action the pilot intends (32 + 4), -> 32 -> 32 -> 32 (Le
 (no collision, collision); softmax gives P(collision within the next 10 steps).
 
 `history` (default empty: the paper's network) widens the input to the current and earlier frames
-(safety/history.py says why). `CollisionEnsemble` averages the probabilities of several such networks trained
+(safety/history.py says why). `inputs="track"` makes each frame the course-family policy's 162-vector: the
+160-vector and the drone's distance to either track edge (features.POLICY_INPUTS), for a predictor warning of
+leaving a track whose width it cannot otherwise know. `CollisionEnsemble` averages the probabilities of several
+such networks trained
 from different initialisations on the same data."""
 
 from __future__ import annotations
@@ -16,16 +19,18 @@ from typing import cast
 import torch
 from torch import nn
 
+from monoavoid.features import check_policy_inputs
 from monoavoid.safety.history import check_history
 from monoavoid.sim.actions import PaperAction
 
-FEATURES = 160
 ACTIONS = len(PaperAction)
 
 
 class CollisionNet(nn.Module):
-    def __init__(self, features: int = FEATURES, actions: int = ACTIONS, history: tuple[int, ...] = ()) -> None:
+    def __init__(self, actions: int = ACTIONS, history: tuple[int, ...] = (), inputs: str = "paper") -> None:
         super().__init__()
+        features = check_policy_inputs(inputs)
+        self.inputs = inputs
         self.actions = actions
         self.history = check_history(history)
         self.state = nn.Sequential(
@@ -42,7 +47,8 @@ class CollisionNet(nn.Module):
         )
 
     def forward(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """features [B, 160 * (1 + len(history))] float, action [B] int64 paper-action index -> logits [B, 2]."""
+        """features [B, frame * (1 + len(history))] float (frame: 160, or 162 for inputs "track"), action [B]
+        int64 paper-action index -> logits [B, 2]."""
         one_hot = nn.functional.one_hot(action.long(), self.actions).to(features.dtype)
         return self.head(torch.cat([self.state(features), one_hot], dim=1))
 
@@ -57,13 +63,14 @@ class CollisionEnsemble(nn.Module):
     Averaging independently initialised members cancels part of each one's idiosyncratic false alarms
     (docs/safety.md: members 0.949-0.959 F1 on fresh courses, their average higher)."""
 
-    def __init__(self, members: int, history: tuple[int, ...] = ()) -> None:
+    def __init__(self, members: int, history: tuple[int, ...] = (), inputs: str = "paper") -> None:
         super().__init__()
         if members < 2:
             raise ValueError(f"an ensemble needs >= 2 members, got {members}")
-        nets = [CollisionNet(history=history) for _ in range(members)]
+        nets = [CollisionNet(history=history, inputs=inputs) for _ in range(members)]
         self.members = nn.ModuleList(nets)
         self.history = nets[0].history
+        self.inputs = inputs
 
     def forward(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Logits [B, 2] whose softmax is the members' mean (no collision, collision) probabilities."""
@@ -79,4 +86,4 @@ class CollisionEnsemble(nn.Module):
 
 
 AnyCollisionNet = CollisionNet | CollisionEnsemble
-"""What `load_collision_net` returns; both have `history` and `collision_probability(features, action)`."""
+"""What `load_collision_net` returns; both have `history`, `inputs` and `collision_probability(features, action)`."""

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from monoavoid.features import feature_vector
+from monoavoid.features import policy_features
 from monoavoid.registry import load_weights
 from monoavoid.safety.history import FrameHistory
 from monoavoid.safety.network import AnyCollisionNet, CollisionEnsemble, CollisionNet
@@ -22,9 +22,10 @@ def load_collision_net(weights: str | Path) -> tuple[AnyCollisionNet, dict]:
     loaded = load_weights(weights, TRAIN_COMMAND)
     tensors, sidecar = loaded.tensors, loaded.sidecar
     history = tuple(sidecar.get("history", ()))
+    inputs = sidecar.get("inputs", "paper")  # predictors from before inputs were kept read the paper's vector
     try:
-        net = (CollisionEnsemble(int(sidecar["members"]), history) if "members" in sidecar
-               else CollisionNet(history=history))
+        net = (CollisionEnsemble(int(sidecar["members"]), history, inputs) if "members" in sidecar
+               else CollisionNet(history=history, inputs=inputs))
         net.load_state_dict(tensors)
     except (RuntimeError, ValueError) as error:
         raise WeightsError(f"weights file {loaded.path} is not a collision predictor with the history and members its "
@@ -33,7 +34,8 @@ def load_collision_net(weights: str | Path) -> tuple[AnyCollisionNet, dict]:
 
 
 class LearnedPredictor:
-    """P(collision within 10 steps | the 160-vector of `obs` (and of earlier steps, for a net with a history),
+    """P(failure within 10 steps | the vector of `obs` its network reads (the 160-vector, or with the track's
+    edges) (and of earlier steps, for a net with a history),
     the paper action nearest the intended action).
 
     Call once per step: `probability` when the nominal pilot proposes an action, `observe` on steps somebody
@@ -48,7 +50,7 @@ class LearnedPredictor:
         self.frames.reset()
 
     def observe(self, obs: dict[str, np.ndarray]) -> None:
-        self.frames.push(feature_vector(obs[self.depth_key], obs["kinematics"]))
+        self.frames.push(policy_features(obs[self.depth_key], obs, self.net.inputs))
 
     def probability(self, obs: dict[str, np.ndarray], action: np.ndarray) -> float:
         self.observe(obs)

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from monoavoid.features import check_policy_inputs, with_track_edges
 from monoavoid.safety.data import SOURCE_SHIFT, CollisionData, load_collision_data
 from monoavoid.safety.history import check_history, stacked_features
 from monoavoid.safety.metrics import natural_balance, paper_protocol
@@ -78,6 +79,9 @@ class TrainCollisionConfig:
     labels: str = "collision"
     """What a positive step warns of: "collision" (the paper's) or "failure" (a collision or out of bounds within
     the horizon: the safety layer's, issue 19)."""
+    inputs: str = "paper"
+    """What each frame holds: "paper" (the 160-vector) or "track" (and the distance to either track edge, as the
+    course-family policy reads: on a course of another width, where leaving it begins)."""
     notes: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -97,6 +101,7 @@ class TrainCollisionConfig:
         if self.counterfactual and self.labels != "failure":
             raise ValueError("counterfactual labels are failure labels: use them with labels='failure' "
                              "(train-collision --labels failure --counterfactual)")
+        check_policy_inputs(self.inputs)
         if self.select_by not in SELECT_BY:
             raise ValueError(f"select_by must be one of {', '.join(SELECT_BY)}, got {self.select_by!r}")
 
@@ -111,8 +116,16 @@ def split_by_episode(data: CollisionData, val_fraction: float, seed: int) -> tup
 
 
 def network_inputs(net: AnyCollisionNet, data: CollisionData) -> np.ndarray:
-    """The frames of `data` as `net` reads them: with its earlier frames stacked on (none for the paper's net)."""
-    return stacked_features(data.features, data.step, net.history)
+    """The frames of `data` as `net` reads them: with the track's edges for inputs "track", and its earlier
+    frames stacked on (none for the paper's net)."""
+    frames = data.features
+    if net.inputs == "track":
+        if np.isnan(data.track_half_width).any():
+            raise ValueError("a predictor reading the track's edges (inputs 'track') needs each step's track half "
+                             "width, which collections from before it was kept lack; collect the data anew "
+                             "(monoavoid collect-collision ... --out NEW_FOLDER) or train with inputs 'paper'")
+        frames = with_track_edges(frames, data.track_half_width)
+    return stacked_features(frames, data.step, net.history)
 
 
 def predict(net: AnyCollisionNet, features: np.ndarray, actions: np.ndarray, batch: int = 8192) -> np.ndarray:
@@ -182,7 +195,7 @@ def _train_ensemble(config: TrainCollisionConfig, split: Split, progress: Callab
         if progress:
             progress(f"ensemble member {k + 1} of {config.members} (seed {config.seed + k})")
         summaries.append(_train_member(config, split, out / f"member_{k}", config.seed + k, progress))
-    ensemble = CollisionEnsemble(config.members, config.history)
+    ensemble = CollisionEnsemble(config.members, config.history, config.inputs)
     for k, member in enumerate(ensemble.members):
         tensors, _ = load_tensors(out / f"member_{k}" / "best.safetensors", f"monoavoid train-collision --out {out}")
         member.load_state_dict(tensors)
@@ -191,7 +204,8 @@ def _train_ensemble(config: TrainCollisionConfig, split: Split, progress: Callab
     entry = _validation_entry(predict(ensemble, network_inputs(ensemble, val), val.actions), val, config.seed)
     member_validation = [next(h for h in s["history"] if h["batches"] == s["best_batches"]) for s in summaries]
     save_tensors(out / "best.safetensors", ensemble.state_dict(), {
-        "config": asdict(config), "history": list(config.history), "members": config.members, "data": sizes,
+        "config": asdict(config), "history": list(config.history), "inputs": config.inputs,
+        "members": config.members, "data": sizes,
         "validation": entry, "member_validation": member_validation, "git_revision": git_revision()})
     if progress:
         progress(f"ensemble of {config.members}: val AP {entry['val_ap']:.3f}, "
@@ -230,7 +244,7 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
     train, val, sizes = split
     pos, neg = np.flatnonzero(train.labels & train.known), np.flatnonzero(~train.labels & train.known)
     log.info("data: %s", sizes)
-    net = CollisionNet(history=config.history)
+    net = CollisionNet(history=config.history, inputs=config.inputs)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     # What is validated and kept: the network itself, or the moving average of its weights (config.ema).
     kept = copy.deepcopy(net) if config.ema else net
@@ -284,7 +298,8 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
                 state["best_score"] = entry[SELECT_BY[config.select_by]]
                 state["best_batches"] = state["batches"]
                 save_tensors(out / "best.safetensors", kept.state_dict(), {
-                    "config": asdict(config), "history": list(config.history), "seed": seed, "data": sizes,
+                    "config": asdict(config), "history": list(config.history), "inputs": config.inputs,
+                    "seed": seed, "data": sizes,
                     "validation": entry,
                     "git_revision": git_revision()})
             opt_tensors, opt_meta = optimizer_tensors(optimizer)

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from monoavoid.features import feature_vector
-from monoavoid.safety.data import CF_NONE, CF_SKIPPED
+from monoavoid.safety.data import CF_NONE, CF_SKIPPED, track_half_width_of
 from monoavoid.safety.labels import HORIZON_STEPS
 from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.sim.rollout import CONTINGENCY, rollout
@@ -70,6 +70,7 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
     base = env.unwrapped
     nominal = hybrid.nominal
     features: list[np.ndarray] = []
+    half_widths: list[float] = []
     intended_actions: list[int] = []
     flown: list[int] = []
     controllers: list[int] = []
@@ -107,6 +108,7 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
         # nominal pilot flew; the shipped nominal pilots are stateless, so asking again changes nothing).
         intended = action if not took_over else nominal.act(obs)
         features.append(feature_vector(obs[key], obs["kinematics"]))
+        half_widths.append(track_half_width_of(obs))
         intended_actions.append(nearest_paper_action(intended))
         flown.append(nearest_paper_action(action))
         controllers.append(int(took_over))
@@ -137,6 +139,7 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
     collided = np.zeros(n, bool)
     collided[-1] = row["outcome"] == "collision"
     return {"features": np.asarray(features, np.float32), "actions": np.asarray(intended_actions, np.int8),
+            "track_half_width": np.asarray(half_widths, np.float32),
             "flown": np.asarray(flown, np.int8), "controller": np.asarray(controllers, np.int8),
             "activation": np.asarray(activation_counts, np.int32),
             "collided": collided, "episode": np.full(n, seed, np.int64), "step": np.arange(n, dtype=np.int32),

@@ -21,7 +21,7 @@ import numpy as np
 
 from monoavoid.features import feature_vector
 from monoavoid.registry import DEFAULT_POLICY, weights_path
-from monoavoid.safety.data import load_collision_data, shard_name, shard_ok
+from monoavoid.safety.data import load_collision_data, shard_name, shard_ok, track_half_width_of
 from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.sim.courses import course_path, course_values
 from monoavoid.sim.rollout import rollout
@@ -116,18 +116,20 @@ class CollectCollisionConfig(HybridOptions):
 
 def fly_and_record(env: Any, pilot: Any, seed: int, key: str) -> dict[str, np.ndarray]:
     """One episode of `pilot` on course `seed`: per-step features, actions and collision flags."""
-    features, actions = [], []
+    features, actions, half_widths = [], [], []
 
     def record(obs: dict[str, np.ndarray], action: np.ndarray, controller: str) -> None:
         features.append(feature_vector(obs[key], obs["kinematics"]))
         actions.append(nearest_paper_action(action))
+        half_widths.append(track_half_width_of(obs))
 
     row = rollout(env, pilot, seed, on_step=record)
     n = len(actions)
     collided = np.zeros(n, bool)
     collided[-1] = row["outcome"] == "collision"
     return {"features": np.asarray(features, np.float32), "actions": np.asarray(actions, np.int8),
-            "collided": collided, "episode": np.full(n, seed, np.int64), "step": np.arange(n, dtype=np.int32),
+            "track_half_width": np.asarray(half_widths, np.float32), "collided": collided,
+            "episode": np.full(n, seed, np.int64), "step": np.arange(n, dtype=np.int32),
             "outcome": np.array([row["outcome"]])}
 
 

@@ -64,6 +64,9 @@ class SafetyRoundsConfig(HybridOptions):
     batches: int = 20_000
     history: tuple[int, ...] = ()
     ema: float = 0.0
+    inputs: str = "paper"
+    """What the rounds' predictors read: the paper's 160-vector, or "track" (+ the distances to the track's
+    edges; round 0's data must then hold the track's width)."""
     out_dir: str = "runs/safety"
     seed: int = TRAINING_SEED
     """First course seed of round 1's flights (a course seed: the trainer's split and initialisation seed is
@@ -100,6 +103,7 @@ def _training_config(config: SafetyRoundsConfig, data: tuple[str, ...], out_dir:
     """A round's predictor training on `data` (failure labels, counterfactual ones unless observed only)."""
     return TrainCollisionConfig(data=data, out_dir=out_dir, batches=config.batches,
                                 eval_every=min(1_000, config.batches), history=config.history, ema=config.ema,
+                                inputs=config.inputs,
                                 labels="failure", counterfactual=config.counterfactual)
 
 

@@ -102,7 +102,8 @@ def _result(target: str, out: Path) -> dict:
         data = load_collision_data(out)
         episodes = np.unique(data.episode)
         return {"records": data.episodes, "duplicates": int(len(data.outcomes) - len(episodes)),
-                "data": (data.features, data.actions, data.episode, data.step, sorted(data.outcomes.items()))}
+                "data": (data.features, data.actions, data.episode, data.step, data.track_half_width,
+                         sorted(data.outcomes.items()))}
     from monoavoid.perception.collection import load_depth_dataset
 
     depth = load_depth_dataset(out)

@@ -427,3 +427,6 @@ def test_a_predictor_reading_the_track_edges_warns_where_the_paper_vector_cannot
     synthetic_collision_shards(tmp_path / "old")  # a collection from before the width was kept
     with pytest.raises(ValueError, match="track half width"):
         network_inputs(net, load_collision_data(tmp_path / "old"))
+    with pytest.raises(ValueError, match=f"{tmp_path / 'old'} lack"):  # named before any training
+        train_collision(TrainCollisionConfig(data=(str(tmp_path / "data"), str(tmp_path / "old")),
+                                             out_dir=str(tmp_path / "mixed"), labels="failure", inputs="track"))

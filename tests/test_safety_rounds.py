@@ -101,6 +101,7 @@ def test_the_default_predictor_is_the_one_trained_beside_the_pilot_and_the_hybri
 
     from monoavoid.registry import DEFAULT_PREDICTOR, GUARDED_BY, default_predictor, weights_path
     from monoavoid.system.systems import SystemConfig, predictor_for
+    from monoavoid.weights_io import WeightsError
 
     policy = tmp_path / "pilot.safetensors"
     shutil.copy(weights_path("policy_l20"), policy)
@@ -113,3 +114,23 @@ def test_the_default_predictor_is_the_one_trained_beside_the_pilot_and_the_hybri
     assert predictor_for(SystemConfig(system="hybrid-expert", policy_weights=str(policy))) == "collision_he"
     assert predictor_for(SystemConfig(system="hybrid-astar", policy_weights=str(policy))) == "collision_alone"
     assert default_predictor("straight", "expert-only") == DEFAULT_PREDICTOR["straight"]
+    sidecar[GUARDED_BY] = {"hybrid-expert": "beside.safetensors"}  # a file next to the policy, from anywhere
+    policy.with_suffix(".json").write_text(json.dumps(sidecar))
+    assert predictor_for(SystemConfig(system="hybrid-expert", policy_weights=str(policy))) == str(
+        tmp_path / "beside.safetensors")
+    assert default_predictor("rl", "hybrid-astar", policy) == DEFAULT_PREDICTOR["rl"]  # none named: warned
+    sidecar[GUARDED_BY] = ["collision_he"]
+    policy.with_suffix(".json").write_text(json.dumps(sidecar))
+    with pytest.raises(WeightsError, match="guarded_by"):
+        default_predictor("rl", "hybrid-expert", policy)
+
+
+def test_rounds_reading_the_track_edges_refuse_open_loop_data_without_widths_before_flying(tmp_path):
+    from monoavoid.system.safety_rounds import SafetyRoundsConfig, train_safety
+
+    synthetic_collision_shards(tmp_path / "open_loop")  # no track_half_width: collected before it was kept
+    config = SafetyRoundsConfig(system="expert-only", depth="true", inputs="track",
+                                open_loop_data=(str(tmp_path / "open_loop"),), out_dir=str(tmp_path / "safety"))
+    with pytest.raises(ValueError, match="backfill_track_width"):
+        train_safety(config)
+    assert not (tmp_path / "safety").exists()  # nothing flown, nothing written

@@ -6,12 +6,13 @@ widths a new collector stored in DIR (it must agree, or nothing is written). Eac
 Usage: python extras/scripts/backfill_track_width.py --course mix --check CHECK_DIR DIR [DIR ...]
 """
 import argparse
+import json
 import os
 from pathlib import Path
 
 import numpy as np
 
-from monoavoid.sim.courses import load_course
+from monoavoid.sim.courses import course_values, load_course
 from monoavoid.sim.env import StreetCourseEnv
 
 
@@ -35,6 +36,10 @@ def main():
             assert np.array_equal(widths_for(env, shard["episode"]), shard["track_half_width"]), path
     print("check passed:", args.check)
     for folder in args.dirs:
+        manifest = json.loads((Path(folder) / "manifest.json").read_text())
+        if manifest.get("course_config") != course_values(args.course):
+            raise SystemExit(f"{folder} was not collected on course {args.course!r} (its manifest says "
+                             f"{manifest['config'].get('course')!r}); nothing written")
         for path in sorted(Path(folder).glob("shard_*.npz")):
             with np.load(path) as shard:
                 arrays = {k: shard[k] for k in shard.files}

@@ -406,8 +406,8 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
                         help="--trigger corridor: obstacle in the drone's corridor nearer than this (m)")
     parser.add_argument("--policy-weights",
                         help="Rainbow weights for rl and the hybrids (name or path; default: shipped)")
-    parser.add_argument("--collision-weights", help="collision predictor weights (name or path; default: shipped for "
-                                                    "the nominal pilot)")
+    parser.add_argument("--collision-weights", help="collision predictor weights (name or path; default: the one "
+                                                    "trained beside the nominal pilot, named by its sidecar)")
 
 
 def _add_hybrid_flags(parser: argparse.ArgumentParser) -> None:
@@ -540,7 +540,7 @@ def _add_train_safety(sub) -> None:
                                                                       "(seeds 7,000,000+)")
     safety.add_argument("--open-loop-data", nargs="+", default=["data/collision_rl"],
                         help="round 0's data: collect-collision folders of the pilot flying alone")
-    safety.add_argument("--initial-weights", help="round 0's predictor (default: shipped)")
+    safety.add_argument("--initial-weights", help="round 0's predictor (default: the one trained beside the pilot)")
     safety.add_argument("--policy-weights", help="the nominal RL pilot the hybrid guards (name or path; default: "
                                                  "shipped); the rounds fly it")
     safety.add_argument("--depth", choices=["estimated", "true"], default="estimated")
@@ -735,7 +735,8 @@ def _add_collision_commands(sub) -> None:
     collect.add_argument("--system", choices=["hybrid-expert", "hybrid-astar", "expert-only"], default=None,
                          help="fly this hybrid, its predictor guarding its pilot, and store who flew and the pilot's "
                               "intended action (the safety layer's data); default: the pilot alone")
-    collect.add_argument("--collision-weights", help="--system: the predictor guarding it (default: shipped)")
+    collect.add_argument("--collision-weights", help="--system: the predictor guarding it (default: the one "
+                                                     "trained beside its pilot)")
     collect.add_argument("--counterfactual", action="store_true",
                          help="--system: also label the steps a hand-over censors by flying the pilot from a "
                               "snapshot of the simulator")
@@ -786,7 +787,8 @@ def _add_collision_commands(sub) -> None:
                         "--episodes are collected into it first; default: out/collision_eval_PILOT_[COURSE_]SEED, "
                         "collected or resumed with these settings)")
     eval_c.add_argument("--weights",
-                        help="predictor weights, a registered name or a path (default: shipped for --pilot)")
+                        help="predictor weights, a registered name or a path (default: the one trained beside the "
+                             "shipped --pilot)")
     eval_c.add_argument("--batches", type=int, default=25_000)
     eval_c.add_argument("--threshold", type=float, default=0.5)
     eval_c.add_argument("--workers", type=int, default=2)

@@ -1,6 +1,7 @@
 """What the networks read. The paper's 160-vector: normalised depth (144) + normalised kinematics (16), read by
-the shipped policies and every collision predictor. Policies trained on the course family (issue 18) may also read
-the track's edges (`POLICY_INPUTS["track"]`): on a street of another width p_y alone cannot say where they are."""
+the paper-course policies and collision predictors. Policies and predictors trained on the course family (issues
+18, 19) may also read the track's edges (`POLICY_INPUTS["track"]`): on a street of another width p_y alone cannot
+say where they are."""
 
 from __future__ import annotations
 

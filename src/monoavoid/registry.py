@@ -11,6 +11,7 @@ them there, or re-makes them with the command their sidecar names).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -20,6 +21,8 @@ from monoavoid.weights_io import WeightsError, load_tensors, read_json
 
 PACKAGE_DIR = Path(str(resources.files("monoavoid") / "weights"))
 EXTRAS_DIR = Path(__file__).resolve().parents[2] / "extras" / "weights"
+
+log = logging.getLogger(__name__)
 
 DEFAULT_POLICY = {"estimated": "policy", "true": "policy_true_l20"}
 """The Rainbow policy each depth mode flies by default: the final lambda-40 policy trained on estimated depth,
@@ -80,10 +83,23 @@ def default_predictor(nominal: str, system: str | None = None, policy_weights: s
         sidecar = policy.with_suffix(".json")
         if sidecar.is_file():
             guarded = read_json(sidecar, "restore it, or retrain the policy").get(GUARDED_BY) or {}
+            if not isinstance(guarded, dict):
+                raise WeightsError(f"{sidecar}: {GUARDED_BY!r} must map a system (or 'rl') to a predictor name, got "
+                                   f"{guarded!r}; fix or remove it")
             for key in (system, "rl"):
                 if key in guarded:
-                    return str(guarded[key])
+                    return _beside(str(guarded[key]), sidecar.parent)
+            if guarded:
+                log.warning("%s names no predictor for %s nor for the pilot alone ('rl'): %s guards it, trained "
+                            "beside another pilot", sidecar, system, DEFAULT_PREDICTOR[nominal])
     return DEFAULT_PREDICTOR[nominal]
+
+
+def _beside(name: str, folder: Path) -> str:
+    """A registered name as it is; a relative file path read from the sidecar's folder, not the working one."""
+    if (name.endswith(".safetensors") or "/" in name) and not Path(name).is_absolute():
+        return str(folder / name)
+    return name
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ where none is needed, `CF_SKIPPED` where the collector passed over a censored st
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +33,32 @@ def track_half_width_of(obs: dict[str, np.ndarray]) -> float:
     (a predictor reading the track's edges then refuses the data, naming why)."""
     width = obs.get("track_half_width")
     return float(np.asarray(width).reshape(-1)[0]) if width is not None else float("nan")
+
+
+BACKFILL_SCRIPT = "extras/scripts/backfill_track_width.py"
+
+
+def folders_without_track_width(dirs: Sequence[str | Path]) -> list[str]:
+    """The folders some shard of which lacks `track_half_width` (collected before collectors kept it); cheap: only
+    each shard's list of arrays is read."""
+    missing = []
+    for folder in dirs:
+        for path in sorted(Path(folder).glob("shard_*.npz")):
+            with np.load(path) as shard:
+                if "track_half_width" not in shard.files:
+                    missing.append(str(folder))
+                    break
+    return missing
+
+
+def check_track_width(dirs: Sequence[str | Path]) -> None:
+    """ValueError naming the folders a predictor reading the track's edges cannot train on, and the ways out."""
+    missing = folders_without_track_width(dirs)
+    if missing:
+        raise ValueError(f"inputs 'track' need each step's track half width, which {', '.join(missing)} lack(s) "
+                         f"(collected before collectors kept it): collect anew into a new folder, or add it with "
+                         f"`python {BACKFILL_SCRIPT} --course COURSE --check FRESH_FOLDER {' '.join(missing)}` "
+                         f"(a source checkout), or train with inputs 'paper'")
 
 
 def shard_name(index: int) -> str:

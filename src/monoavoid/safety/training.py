@@ -23,7 +23,13 @@ import numpy as np
 import torch
 
 from monoavoid.features import check_policy_inputs, with_track_edges
-from monoavoid.safety.data import SOURCE_SHIFT, CollisionData, load_collision_data
+from monoavoid.safety.data import (
+    BACKFILL_SCRIPT,
+    SOURCE_SHIFT,
+    CollisionData,
+    check_track_width,
+    load_collision_data,
+)
 from monoavoid.safety.history import check_history, stacked_features
 from monoavoid.safety.metrics import natural_balance, paper_protocol
 from monoavoid.safety.network import AnyCollisionNet, CollisionEnsemble, CollisionNet
@@ -123,7 +129,8 @@ def network_inputs(net: AnyCollisionNet, data: CollisionData) -> np.ndarray:
         if np.isnan(data.track_half_width).any():
             raise ValueError("a predictor reading the track's edges (inputs 'track') needs each step's track half "
                              "width, which collections from before it was kept lack; collect the data anew "
-                             "(monoavoid collect-collision ... --out NEW_FOLDER) or train with inputs 'paper'")
+                             f"(monoavoid collect-collision ... --out NEW_FOLDER), add it with {BACKFILL_SCRIPT}, "
+                             "or use a predictor with inputs 'paper'")
         frames = with_track_edges(frames, data.track_half_width)
     return stacked_features(frames, data.step, net.history)
 
@@ -142,6 +149,8 @@ def predict(net: AnyCollisionNet, features: np.ndarray, actions: np.ndarray, bat
 
 def train_collision(config: TrainCollisionConfig, progress: Callable[[str], None] | None = None) -> dict:
     """Train the predictor (or, with `members` > 1, an ensemble) under `config.out_dir`; returns the summary."""
+    if config.inputs == "track":
+        check_track_width((*config.data, *config.train_only))
     split = _split(config, load_collision_data(*config.data, *config.train_only, labels=config.labels,
                                                 counterfactual=config.counterfactual))
     if config.members == 1:

@@ -227,7 +227,8 @@ def run_predictor_benchmark(steps: int = 500, repeats: int = 7) -> dict | None:
     torch.set_num_threads(1)
     from monoavoid.registry import list_weights
 
-    obs = {"depth_estimate": np.full((9, 16), 8.0, np.float32), "kinematics": np.zeros(16, np.float32)}
+    obs = {"depth_estimate": np.full((9, 16), 8.0, np.float32), "kinematics": np.zeros(16, np.float32),
+           "track_half_width": np.array([5.0], np.float32)}
     forward = np.array([0.75, 0.0, 0.0], np.float32)
     out = {}
     for name in PREDICTORS:

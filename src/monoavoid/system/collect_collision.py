@@ -72,7 +72,8 @@ class CollectCollisionConfig(HybridOptions):
     system flies, its predictor (`collision_weights`) guarding its nominal pilot (which sets `pilot`), and the
     shards also hold who flew and the nominal pilot's intended action (system/closed_loop.py)."""
     collision_weights: str | None = None
-    """The predictor guarding the hybrid (default: the shipped one for its nominal pilot)."""
+    """The predictor guarding the hybrid (default: the one trained beside its nominal pilot,
+    `registry.default_predictor`)."""
     counterfactual: bool = False
     """With a hybrid: also label the censored steps by flying the nominal pilot from a snapshot."""
     label_every: int = 1

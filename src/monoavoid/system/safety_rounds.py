@@ -18,23 +18,26 @@ guard; a predictor is for the hybrid flown that way.
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from monoavoid.registry import weights_path
+from monoavoid.safety.data import check_track_width
 from monoavoid.safety.training import TrainCollisionConfig, train_collision
 from monoavoid.system.collect_collision import HYBRIDS, CollectCollisionConfig, collect_collision
 from monoavoid.system.evaluation import EvaluateConfig, evaluate
 from monoavoid.system.systems import HybridOptions, SystemConfig, predictor_for
 from monoavoid.system.workers import check_backend
-from monoavoid.weights_io import atomic_write_text, git_revision
+from monoavoid.weights_io import atomic_write_text, git_revision, load_tensors
 
 CHOICE_RULE = ("the round with the highest closed-loop validation completion; on a tie the lower collision rate, "
                "then the earlier round")
 TRAINING_SEED = 20_000_000
 """Round k's flights start at TRAINING_SEED + (k - 1) * episodes: seeds no other collection, table or suite uses."""
 VALIDATION_SEED = 7_000_000
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -51,7 +54,7 @@ class SafetyRoundsConfig(HybridOptions):
     open_loop_data: tuple[str, ...] = ("data/collision_rl",)
     """Round 0's data: the nominal pilot flying alone (`collect-collision --pilot rl`)."""
     initial_weights: str | None = None
-    """Round 0's predictor (default: the shipped one for the system's nominal pilot)."""
+    """Round 0's predictor (default: the one trained beside the nominal pilot, `registry.default_predictor`)."""
     policy_weights: str | None = None
     """The nominal RL pilot the hybrid guards (name or path; default: the shipped one). The rounds' flights and
     validations fly it: a predictor is for the pilot it was trained beside."""
@@ -116,6 +119,12 @@ def _validate(config: SafetyRoundsConfig, weights: str, name: str) -> dict:
                                     "completion_rate_se", "episode_length_mean")}
 
 
+def _reads(weights: str) -> dict:
+    """What a predictor reads (its sidecar's inputs and history), for rounds.json."""
+    _, sidecar = load_tensors(weights, "monoavoid train-collision")
+    return {"inputs": sidecar.get("inputs", "paper"), "history": list(sidecar.get("history", ()))}
+
+
 def choose(rounds: list[dict]) -> int:
     """`CHOICE_RULE` over the rounds' closed-loop validation figures."""
     return min(range(len(rounds)), key=lambda k: (-rounds[k]["validation"]["completion_rate"],
@@ -124,6 +133,8 @@ def choose(rounds: list[dict]) -> int:
 
 def train_safety(config: SafetyRoundsConfig, progress: Callable[[str], None] | None = None) -> dict:
     """Run (or resume) rounds 0..K; write OUT/rounds.json after each; return it."""
+    if config.inputs == "track":  # refused now, not when round 1's training starts hours in
+        check_track_width(config.open_loop_data)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     weights = str(weights_path(config.initial_weights or predictor_for(_hybrid(config))))
@@ -134,8 +145,12 @@ def train_safety(config: SafetyRoundsConfig, progress: Callable[[str], None] | N
         if progress:
             progress(message)
 
+    reads = _reads(weights)
+    if reads != {"inputs": config.inputs, "history": list(config.history)}:
+        log.warning("round 0's predictor %s reads %s, not the rounds' %s (pass --initial-weights to choose it)",
+                    weights, reads, {"inputs": config.inputs, "history": list(config.history)})
     say(f"round 0: {weights}, closed-loop validation on {config.val_episodes} courses")
-    report["rounds"].append({"round": 0, "weights": weights, "data": list(config.open_loop_data),
+    report["rounds"].append({"round": 0, "weights": weights, **reads, "data": list(config.open_loop_data),
                              "validation": _validate(config, weights, "round0")})
     atomic_write_text(out / "rounds.json", json.dumps(report, indent=2))
     data = list(config.open_loop_data)
@@ -155,7 +170,8 @@ def train_safety(config: SafetyRoundsConfig, progress: Callable[[str], None] | N
         summary = train_collision(_training_config(config, tuple(data), str(run)))
         weights = str(run / "best.safetensors")
         say(f"round {k}: closed-loop validation of {weights}")
-        report["rounds"].append({"round": k, "weights": weights, "data": list(data), "collected": collected,
+        report["rounds"].append({"round": k, "weights": weights, **_reads(weights), "data": list(data),
+                                 "collected": collected,
                                  "open_loop_best_score": summary.get("best_score"),
                                  "validation": _validate(config, weights, f"round{k}")})
         atomic_write_text(out / "rounds.json", json.dumps(report, indent=2))

@@ -80,7 +80,8 @@ class SystemConfig:
     policy_weights: str | None = None
     """Rainbow weights for `rl` and the hybrids (name or path; default: the shipped policy for the depth mode)."""
     collision_weights: str | None = None
-    """Collision predictor weights (name or path; default: the shipped one for the nominal pilot)."""
+    """Collision predictor weights (name or path; default: the one trained beside the nominal pilot and this
+    system, named by the policy's sidecar: `predictor_for`)."""
     course: str = "paper"
     """The course flown: a shipped course name (`monoavoid.list_courses()`) or a .toml course file."""
     handback_cap: int | None = None

@@ -430,3 +430,26 @@ def test_a_predictor_reading_the_track_edges_warns_where_the_paper_vector_cannot
     with pytest.raises(ValueError, match=f"{tmp_path / 'old'} lack"):  # named before any training
         train_collision(TrainCollisionConfig(data=(str(tmp_path / "data"), str(tmp_path / "old")),
                                              out_dir=str(tmp_path / "mixed"), labels="failure", inputs="track"))
+
+
+def test_a_threshold_folded_into_the_exported_network_alarms_where_the_trained_one_did_at_it(tmp_path):
+    from monoavoid.safety.evaluation import load_net
+    from monoavoid.safety.training import TrainCollisionConfig, export_collision_weights, predict, train_collision
+
+    synthetic_collision_shards(tmp_path / "data")
+    train_collision(TrainCollisionConfig(data=(str(tmp_path / "data"),), out_dir=str(tmp_path / "run"), batches=100,
+                                         eval_every=100))
+    export_collision_weights(tmp_path / "run", tmp_path / "folded.safetensors", alarm_at=0.8)
+    trained, folded = load_net(tmp_path / "run" / "best.safetensors"), load_net(tmp_path / "folded.safetensors")
+    rng = np.random.default_rng(0)  # frames between the classes, so that probabilities spread over (0, 1)
+    frames = (rng.normal(0, 0.1, (4000, 160)) + rng.uniform(0, 1.5, (4000, 1)) * np.eye(160)[0]).astype(np.float32)
+    actions = np.ones(len(frames), np.int64)
+    p, q = predict(trained, frames, actions), predict(folded, frames, actions)
+    inside = (p > 1e-6) & (p < 1 - 1e-4)  # float32 saturates at 0 and 1
+    odds = p[inside] / (1 - p[inside]) / 4  # logit lowered by logit(0.8) = log 4
+    np.testing.assert_allclose(q[inside], odds / (1 + odds), rtol=1e-3, atol=1e-6)
+    far = np.abs(p - 0.8) > 1e-4  # away from float ties at the threshold itself
+    assert np.array_equal((q >= 0.5)[far], (p >= 0.8)[far])
+    assert (p >= 0.8).any() and ((p >= 0.5) & (p < 0.8)).any()  # both sides of the fold were tried
+    with pytest.raises(ValueError, match="alarm_at"):
+        export_collision_weights(tmp_path / "run", tmp_path / "bad.safetensors", alarm_at=1.0)

@@ -234,8 +234,10 @@ def _train_collision(args: argparse.Namespace) -> int:
                                   counterfactual=args.counterfactual, inputs=args.inputs)
     summary = train_collision(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("data", "best_score", "best_batches", "wall_s")}, indent=2))
+    if args.alarm_at is not None and not args.export:
+        raise ValueError("--alarm-at folds a threshold into the exported network: give --export PATH too")
     if args.export:
-        print(f"exported {export_collision_weights(args.out, args.export)}")
+        print(f"exported {export_collision_weights(args.out, args.export, alarm_at=args.alarm_at)}")
     return 0
 
 
@@ -775,6 +777,9 @@ def _add_collision_commands(sub) -> None:
                          help="label the steps a hand-over censored by the stored counterfactual flights")
     train_c.add_argument("--export", help="also copy the best weights (+ sidecar) here, "
                                           "e.g. src/monoavoid/weights/collision_rl.safetensors")
+    train_c.add_argument("--alarm-at", type=float, metavar="T",
+                         help="--export: fold threshold T (chosen in closed loop) into the exported network, so that "
+                              "its P(collision) crosses 0.5 where the trained one crossed T")
     train_c.set_defaults(func=_train_collision)
 
     eval_c = sub.add_parser("eval-collision",

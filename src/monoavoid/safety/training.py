@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import json
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -119,6 +120,10 @@ def split_by_episode(data: CollisionData, val_fraction: float, seed: int) -> tup
     val_seeds = rng.choice(seeds, max(1, round(val_fraction * len(seeds))), replace=False)
     val = np.isin(data.episode, val_seeds)
     return ~val, val
+
+
+FINAL_BIAS = "head.6.bias"
+"""The last layer's bias in a CollisionNet's state dict: (no collision, collision) logits."""
 
 
 def network_inputs(net: AnyCollisionNet, data: CollisionData) -> np.ndarray:
@@ -330,11 +335,27 @@ def _train_member(config: TrainCollisionConfig, split: Split, out: Path, seed: i
     return summary
 
 
-def export_collision_weights(run_dir: str | Path, dest: str | Path, evaluation: dict | None = None) -> Path:
+def export_collision_weights(run_dir: str | Path, dest: str | Path, evaluation: dict | None = None,
+                             alarm_at: float | None = None) -> Path:
     """Copy a run's best network to `dest` (.safetensors) with a sidecar: training config, data sizes,
-    validation figures, wall-clock and (when given) the fresh-seed evaluation."""
+    validation figures, wall-clock and (when given) the fresh-seed evaluation.
+
+    `alarm_at` T folds a threshold chosen in closed loop into the network: its last layer's collision logit is
+    lowered by logit(T), so the exported P(collision) is 0.5 exactly where the trained network's was T, and a
+    hybrid at its default threshold (0.5) alarms where the trained network at T did. (Trained on batches a
+    quarter positive, the network overstates a rare failure; the fold moves it towards the natural odds.)"""
     run_dir = Path(run_dir)
     tensors, sidecar = load_tensors(run_dir / "best.safetensors", f"monoavoid train-collision --out {run_dir}")
+    if alarm_at is not None:
+        if not 0 < alarm_at < 1:
+            raise ValueError(f"alarm_at must lie in (0, 1), got {alarm_at}")
+        if "members" in sidecar:
+            raise ValueError("alarm_at folds a threshold into one network's last layer; an ensemble averages "
+                             "probabilities, which a shift of each member's logit does not move alike")
+        bias = tensors[FINAL_BIAS].clone()
+        bias[1] -= math.log(alarm_at / (1 - alarm_at))
+        tensors = {**tensors, FINAL_BIAS: bias}
+        sidecar["alarm_at"] = alarm_at
     summary_path = run_dir / "summary.json"
     if summary_path.exists():
         summary = json.loads(summary_path.read_text())

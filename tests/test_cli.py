@@ -208,3 +208,10 @@ def test_a_resume_refuses_rows_flown_by_a_weights_file_since_retrained_in_place(
     del settings["weights_sha256"]  # settings written before digests were kept: nothing to compare, resumes
     (tmp_path / "rl.csv.settings.json").write_text(json.dumps(settings))
     _check_settings(csv_path, config, resuming=True)
+
+
+def test_train_collision_refuses_a_threshold_fold_without_an_export_before_training(tmp_path, capsys):
+    assert main(["train-collision", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "run"),
+                 "--alarm-at", "0.9"]) == 2
+    assert "--export PATH" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()  # refused before anything was read or trained

@@ -227,6 +227,9 @@ def _history(text: str) -> tuple[int, ...]:
 def _train_collision(args: argparse.Namespace) -> int:
     from monoavoid.safety.training import TrainCollisionConfig, export_collision_weights, train_collision
 
+    if args.alarm_at is not None and not (args.export and 0 < args.alarm_at < 1):  # refused before any training
+        raise ValueError(f"--alarm-at T folds a threshold in (0, 1) into the exported network: give --export PATH "
+                         f"too (got --alarm-at {args.alarm_at}, --export {args.export})")
     config = TrainCollisionConfig(data=tuple(args.data), train_only=tuple(args.train_only or ()), out_dir=args.out,
                                   batches=args.batches, lr=args.lr, seed=args.seed, eval_every=args.eval_every,
                                   history=args.history, select_by=args.select_by, batch_size=args.batch_size,
@@ -234,8 +237,6 @@ def _train_collision(args: argparse.Namespace) -> int:
                                   counterfactual=args.counterfactual, inputs=args.inputs)
     summary = train_collision(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("data", "best_score", "best_batches", "wall_s")}, indent=2))
-    if args.alarm_at is not None and not args.export:
-        raise ValueError("--alarm-at folds a threshold into the exported network: give --export PATH too")
     if args.export:
         print(f"exported {export_collision_weights(args.out, args.export, alarm_at=args.alarm_at)}")
     return 0

@@ -134,3 +134,16 @@ def test_rounds_reading_the_track_edges_refuse_open_loop_data_without_widths_bef
     with pytest.raises(ValueError, match="backfill_track_width"):
         train_safety(config)
     assert not (tmp_path / "safety").exists()  # nothing flown, nothing written
+
+
+def test_a_predictor_with_a_folded_threshold_warns_when_flown_at_another(caplog):
+    from monoavoid.system.systems import SystemConfig, make_system
+
+    for threshold in (0.5, 0.95):
+        with caplog.at_level("WARNING"):
+            env, _ = make_system(SystemConfig(system="hybrid-expert", depth="true", collision_weights="collision_mix",
+                                              threshold=threshold))
+        env.close()
+        if threshold == 0.5:
+            assert "folded" not in caplog.text  # at the default threshold: as chosen
+    assert "threshold 0.95 folded in" in caplog.text

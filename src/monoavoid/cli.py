@@ -227,9 +227,10 @@ def _history(text: str) -> tuple[int, ...]:
 def _train_collision(args: argparse.Namespace) -> int:
     from monoavoid.safety.training import TrainCollisionConfig, export_collision_weights, train_collision
 
-    if args.alarm_at is not None and not (args.export and 0 < args.alarm_at < 1):  # refused before any training
-        raise ValueError(f"--alarm-at T folds a threshold in (0, 1) into the exported network: give --export PATH "
-                         f"too (got --alarm-at {args.alarm_at}, --export {args.export})")
+    if args.alarm_at is not None and not (args.export and 0 < args.alarm_at < 1 and args.members == 1):
+        raise ValueError(f"--alarm-at T folds a threshold in (0, 1) into one exported network: give --export PATH "
+                         f"too, with --members 1 (got --alarm-at {args.alarm_at}, --export {args.export}, --members "
+                         f"{args.members}); refused before any training")
     config = TrainCollisionConfig(data=tuple(args.data), train_only=tuple(args.train_only or ()), out_dir=args.out,
                                   batches=args.batches, lr=args.lr, seed=args.seed, eval_every=args.eval_every,
                                   history=args.history, select_by=args.select_by, batch_size=args.batch_size,

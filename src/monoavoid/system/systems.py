@@ -194,7 +194,12 @@ def _trigger(config: SystemConfig, env_config: EnvConfig, key: str) -> Any:
         return CorridorTrigger(env_config, depth_key=key, range_m=config.trigger_range_m)
     from monoavoid.safety.predictor import LearnedPredictor
 
-    return LearnedPredictor(config.collision_weights or predictor_for(config), depth_key=key)
+    predictor = LearnedPredictor(config.collision_weights or predictor_for(config), depth_key=key)
+    folded = predictor.sidecar.get("alarm_at")
+    if folded is not None and config.threshold != SystemConfig.threshold:
+        log.warning("this predictor has the threshold %s folded in (its 0.5 is the trained network's %s); a "
+                    "threshold of %s on top moves its alarms again", folded, folded, config.threshold)
+    return predictor
 
 
 def _pilot(config: SystemConfig, env_config: EnvConfig) -> Pilot:

@@ -152,7 +152,8 @@ def test_a_policy_flies_on_the_depth_cnn_it_was_trained_on_unless_told_otherwise
     policy.with_suffix(".json").write_text(json.dumps(sidecar))
     for system in ("rl", "hybrid-expert", "hybrid-astar"):
         assert depth_weights_for(SystemConfig(system=system, policy_weights=str(policy))) == "depth_mix"
-        assert depth_weights_for(SystemConfig(system=system)) == "depth"  # the shipped policy: trained on "depth"
+        assert depth_weights_for(SystemConfig(system=system, policy_weights="policy")) == "depth"  # trained on it
+        assert depth_weights_for(SystemConfig(system=system)) == "depth_mix"  # the default, policy_mix's
     assert depth_weights_for(SystemConfig(system="rl", policy_weights=str(policy), depth_weights="depth")) == "depth"
     assert depth_weights_for(SystemConfig(system="rl", policy_weights=str(policy), depth="true")) is None
     assert depth_weights_for(SystemConfig(system="expert-only")) == "depth"  # no policy: the registry's default

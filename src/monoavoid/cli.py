@@ -417,7 +417,7 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
 def _add_hybrid_flags(parser: argparse.ArgumentParser) -> None:
     """How a hybrid flies (`systems.HYBRID_OPTIONS`): for the systems, and for the safety layer's data and rounds,
     which must fly the hybrid they guard."""
-    parser.add_argument("--expert", choices=list(EXPERTS), default="improved",
+    parser.add_argument("--expert", choices=list(EXPERTS), default="remembering",
                         help="contingency expert: Algorithm 1 as written (paper), corridor-clearing (improved), or "
                              "that and never sidestepping into an obstacle it saw earlier beside it (remembering)")
     parser.add_argument("--astar", choices=list(ASTARS), default="paper",

@@ -24,9 +24,10 @@ EXTRAS_DIR = Path(__file__).resolve().parents[2] / "extras" / "weights"
 
 log = logging.getLogger(__name__)
 
-DEFAULT_POLICY = {"estimated": "policy", "true": "policy_true_l20"}
-"""The Rainbow policy each depth mode flies by default: the final lambda-40 policy trained on estimated depth,
-and the lambda-20 policy trained on true depth."""
+DEFAULT_POLICY = {"estimated": "policy_mix", "true": "policy_true_l20"}
+"""The Rainbow policy each depth mode flies by default: on estimated depth the course-family policy (`policy_mix`,
+issue 18; the paper-course lambda-40 policy is `policy`, which Tables 3 and 6's paper rows and `monoavoid reproduce`
+fly), and the lambda-20 policy trained on true depth."""
 DEFAULT_PREDICTOR = {"rl": "collision_rl", "straight": "collision_straight"}
 """The collision predictor guarding each nominal pilot, trained on that pilot's flights."""
 DEFAULT_DEPTH = "depth"

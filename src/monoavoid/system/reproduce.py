@@ -149,8 +149,12 @@ def _evaluate(config: ReproduceConfig, weights: dict[str, str], name: str, syste
               depth: str = "estimated", policy: str = "policy", threshold: float = 0.5) -> dict:
     out = Path(config.out_dir) / "evaluations"
     collision = weights["collision_straight" if system == "expert-only" else "collision_rl"]
+    # The paper's pipeline as it was reproduced: the paper-course networks and the improved expert (the defaults
+    # moved to the course-family pilot, its predictor and the remembering expert since).
     system_config = SystemConfig(system=system, depth=depth, threshold=threshold, depth_weights=weights["depth"],
-                                 policy_weights=weights[policy], collision_weights=collision)
+                                 policy_weights=weights[policy], collision_weights=collision,
+                                 expert="improved" if system in ("hybrid-expert", "expert-only") else
+                                 SystemConfig.expert)
     json_path = out / f"{name}.json"
     if json_path.exists():
         summary = json.loads(json_path.read_text())

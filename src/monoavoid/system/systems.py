@@ -41,7 +41,7 @@ class HybridOptions:
     """How a hybrid flies, weights apart (SystemConfig's fields of the same names and defaults): the safety
     layer's data and validation configs carry them, to fly the hybrid their predictor will guard."""
 
-    expert: str = "improved"
+    expert: str = "remembering"
     astar: str = "paper"
     astar_backups: int = 0
     threshold: float = 0.5
@@ -60,8 +60,9 @@ class SystemConfig:
     """One of SYSTEMS."""
     depth: str = "estimated"
     """"estimated" (the depth CNN's, the paper's system) or "true" (the env's depth)."""
-    expert: str = "improved"
-    """"paper" (Algorithm 1) or "improved" (corridor-clearing)."""
+    expert: str = "remembering"
+    """"paper" (Algorithm 1), "improved" (corridor-clearing) or "remembering" (and never sidestepping into an
+    obstacle seen earlier beside it: the default since it was chosen beside policy_mix, docs/contingency.md)."""
     astar: str = "paper"
     """"paper" (Procedures A-D on the current frame) or "improved" (squares of earlier frames kept by dead
     reckoning, so a car beside the drone stays on the map)."""

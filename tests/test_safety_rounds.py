@@ -25,7 +25,8 @@ def test_one_round_of_the_safety_layer_collects_trains_validates_and_resumes(tmp
     synthetic_collision_shards(tmp_path / "open_loop")
     argv = ["train-safety", "--system", "expert-only", "--depth", "true", "--rounds", "1", "--episodes", "2",
             "--val-episodes", "2", "--batches", "40", "--open-loop-data", str(tmp_path / "open_loop"),
-            "--out", str(tmp_path / "safety"), "--workers", "1", "--label-every", "2", "--history", "10"]
+            "--out", str(tmp_path / "safety"), "--workers", "1", "--label-every", "2", "--history", "10",
+            "--select-by", "average_precision"]
     assert main(argv) == 0
     report = json.loads((tmp_path / "safety" / "rounds.json").read_text())
     assert report["config"]["label_every"] == 2 and report["config"]["history"] == [10]
@@ -35,6 +36,7 @@ def test_one_round_of_the_safety_layer_collects_trains_validates_and_resumes(tmp
 
     _, sidecar = load_tensors(tmp_path / "safety" / "train_round1" / "best.safetensors", "test")
     assert sidecar["history"] == [10]  # the predictor was trained with the history asked for
+    assert sidecar["config"]["select_by"] == "average_precision"  # and its checkpoint kept by the figure asked for
     assert [r["round"] for r in report["rounds"]] == [0, 1] and report["chosen_round"] in (0, 1)
     assert report["rounds"][1]["data"][-1].endswith("data_round1")
     assert report["rounds"][1]["collected"]["episodes"] == 2

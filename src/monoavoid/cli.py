@@ -510,7 +510,7 @@ def _train_safety(args: argparse.Namespace) -> int:
                                 depth=args.depth, course=args.course,
                                 counterfactual=not args.observed_only, label_every=args.label_every,
                                 history=args.history, ema=args.ema, inputs=args.inputs, batches=args.batches,
-                                out_dir=args.out,
+                                select_by=args.select_by, out_dir=args.out,
                                 workers=args.workers, backend=args.backend, address=args.address,
                                 **_hybrid_options(args))
     report = train_safety(config, progress=print)
@@ -549,6 +549,9 @@ def _add_train_safety(sub) -> None:
                                                  "shipped); the rounds fly it")
     safety.add_argument("--depth", choices=["estimated", "true"], default="estimated")
     safety.add_argument("--batches", type=int, default=20_000, help="training batches per round")
+    safety.add_argument("--select-by", choices=["protocol_f1", "average_precision"], default="protocol_f1",
+                        help="open-loop figure that keeps each round's checkpoint (the rounds are chosen among in "
+                             "closed loop)")
     safety.add_argument("--observed-only", action="store_true",
                         help="no counterfactual labels: observed outcomes only (DAgger-style)")
     _add_label_every_flag(safety)

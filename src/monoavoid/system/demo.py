@@ -25,7 +25,8 @@ PANEL = (288, 512)
 @dataclass(frozen=True)
 class DemoConfig:
     system: SystemConfig = SystemConfig()
-    """The system to fly; the default is the paper's (Rainbow + predictor + improved expert, estimated depth)."""
+    """The system to fly; the default is the paper's hybrid on the shipped defaults (policy_mix, collision_mix,
+    the remembering expert, estimated depth)."""
     seed: int = 0
     """Course seed."""
     out_dir: str = "out/demo"

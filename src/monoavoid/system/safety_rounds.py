@@ -65,6 +65,10 @@ class SafetyRoundsConfig(HybridOptions):
     """Of each activation's contingency-flown steps, a counterfactual label on every k-th only (collect-collision
     --label-every; the steps before the hand-over are labelled anyway)."""
     batches: int = 20_000
+    select_by: str = "protocol_f1"
+    """The open-loop figure that keeps each round's checkpoint (TrainCollisionConfig.select_by): the paper
+    protocol's F1 on balanced batches, or average precision on the natural class balance. Either keeps a
+    checkpoint; the rounds are still chosen among by closed loop."""
     history: tuple[int, ...] = ()
     ema: float = 0.0
     inputs: str = "paper"
@@ -106,6 +110,7 @@ def _training_config(config: SafetyRoundsConfig, data: tuple[str, ...], out_dir:
     """A round's predictor training on `data` (failure labels, counterfactual ones unless observed only)."""
     return TrainCollisionConfig(data=data, out_dir=out_dir, batches=config.batches,
                                 eval_every=min(1_000, config.batches), history=config.history, ema=config.ema,
+                                select_by=config.select_by,
                                 inputs=config.inputs,
                                 labels="failure", counterfactual=config.counterfactual)
 

@@ -225,6 +225,11 @@ def make_system(name: str | SystemConfig = "hybrid-expert", depth: str | None = 
                 render_mode: str | None = None, **options: Any) -> tuple[Any, Pilot]:
     """The env and the pilot of system `name` (one of SYSTEMS), ready for `rollout(env, pilot, seed)`.
 
+    Unless told otherwise it flies the shipped defaults: on estimated depth the course-family pilot `policy_mix`
+    on its CNN `depth_mix`, guarded by its predictor `collision_mix`, with the remembering expert
+    (docs/DESIGN.md, "The defaults"); `policy_weights="policy", expert="improved"` is the paper-course system
+    of the reproduced tables.
+
     Args:
         name: a system name, or a whole SystemConfig (then `depth` and `options` override its fields).
         depth: "estimated" (the depth CNN reads the camera; the paper's system and the default) or "true".

@@ -42,15 +42,27 @@ def test_the_pin_catches_a_change_of_feature_scaling(monkeypatch):
     assert np.abs(np.array(pinned_output("policy")) - pin["output"]).max() > 10 * pin["atol"]
 
 
-def _fly(system: str, seed: int) -> dict:
+DEFAULTS = " (defaults)"
+"""A pin named "SYSTEM (defaults)" flies the system as shipped today; a pin named "SYSTEM" flies it on the
+paper-course networks and the improved expert (`PAPER_COURSE`), the defaults when those pins were recorded, so
+they hold on every CPU kind they were recorded on."""
+PAPER_COURSE = {"rl": {"policy_weights": "policy"}, "hybrid-astar": {"policy_weights": "policy"},
+                "hybrid-expert": {"policy_weights": "policy", "expert": "improved"},
+                "expert-only": {"expert": "improved"}}
+"""The settings the defaults moved from on 2026-12-18, per system whose defaults moved."""
+
+
+def _fly(name: str, seed: int) -> dict:
     import torch
 
     import monoavoid as m
 
+    system = name.removesuffix(DEFAULTS)
+    options = {} if name.endswith(DEFAULTS) else PAPER_COURSE.get(system, {})
     threads = torch.get_num_threads()
     if _precision() != "bf16":
         torch.set_num_threads(1)  # as the fp32 pins were recorded
-    env, pilot = m.make_system(system, depth="estimated")
+    env, pilot = m.make_system(system, depth="estimated", **options)
     try:
         row = m.rollout(env, pilot, seed=seed)
     finally:
@@ -80,15 +92,29 @@ def _pins() -> dict:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("system", sorted(next(iter(_pins()["by_precision"].values()))))
-def test_fixed_seed_episode_of_each_system_is_unchanged(system):
+@pytest.mark.parametrize("name", sorted({name for episodes in _pins()["by_precision"].values() for name in episodes}))
+def test_fixed_seed_episode_of_each_system_is_unchanged(name):
     """Pinned for each depth-CNN precision (`_precision`: bf16 and fp32 differ by ~1e-2 of a normalised unit,
     enough to change an episode's step count). Re-record on a CPU of each kind: `python tests/test_regression.py`."""
     pins = _pins()
-    recorded = pins["by_precision"].get(_precision())
-    if recorded is None:
-        pytest.skip(f"no pins recorded with {_precision()} depth inference (have {sorted(pins['by_precision'])})")
-    assert _fly(system, pins["seed"]) == recorded[system]
+    recorded = pins["by_precision"].get(_precision(), {})
+    if name not in recorded:
+        pytest.skip(f"{name!r} is not pinned with {_precision()} depth inference (pinned: "
+                    f"{sorted(k for k, v in pins['by_precision'].items() if name in v)}); record it on such a CPU")
+    assert _fly(name, pins["seed"]) == recorded[name]
+
+
+def test_the_paper_course_pins_fly_what_the_defaults_were():
+    """The pins without DEFAULTS fly the paper-course system: the policy, its CNN and predictor, the improved
+    expert (what every system flew by default before 2026-12-18)."""
+    from monoavoid.system.systems import SystemConfig, depth_weights_for, predictor_for
+
+    for system, options in PAPER_COURSE.items():
+        config = SystemConfig(system=system, **options)
+        assert depth_weights_for(config) == "depth"
+        assert config.expert == "improved" or system in ("rl", "hybrid-astar")
+        if system != "rl":
+            assert predictor_for(config) == ("collision_rl" if config.nominal == "rl" else "collision_straight")
 
 
 if __name__ == "__main__":
@@ -96,6 +122,7 @@ if __name__ == "__main__":
 
     pins = _pins()
     seed = pins["seed"]
-    pins["by_precision"][_precision()] = {system: _fly(system, seed) for system in m.SYSTEMS}
+    names = [*m.SYSTEMS, *(system + DEFAULTS for system in PAPER_COURSE)]
+    pins["by_precision"][_precision()] = {name: _fly(name, seed) for name in names}
     EPISODES.write_text(json.dumps(pins, indent=2) + "\n")
     print(json.dumps(pins["by_precision"][_precision()], indent=2), file=sys.stderr)

@@ -335,3 +335,64 @@ def test_the_python_api_warns_of_settings_its_system_ignores(caplog):
     env.close()
     warned = " ".join(r.getMessage() for r in caplog.records)
     assert "--threshold is for the systems that hand over" in warned and "--policy-weights is for" in warned
+
+
+def test_a_resume_compares_only_the_settings_the_system_reads_and_old_records_as_their_day_flew(tmp_path):
+    """The expert default moved (improved -> remembering): an rl or hybrid-astar CSV that recorded the old
+    default resumes (neither flies an expert), a hybrid-expert one is refused, and one that recorded no expert
+    at all is read as the improved expert that flew it."""
+    from monoavoid.system.evaluation import EvaluateConfig, _check_settings
+    from monoavoid.system.systems import SystemConfig
+
+    for system, refused in (("rl", False), ("hybrid-astar", False), ("hybrid-expert", True)):
+        csv = tmp_path / f"{system}.csv"
+        config = EvaluateConfig(system=SystemConfig(system=system, depth="true"), episodes=1)
+        _check_settings(csv, config, resuming=False)
+        settings = csv.with_name(csv.name + ".settings.json")
+        for edit in ("improved", None):
+            saved = json.loads(settings.read_text())
+            if edit is None:
+                saved["system"].pop("expert")
+            else:
+                saved["system"]["expert"] = edit
+            settings.write_text(json.dumps(saved))
+            if refused:
+                with pytest.raises(ValueError, match=r"system\.expert"):
+                    _check_settings(csv, config, resuming=True)
+            else:
+                _check_settings(csv, config, resuming=True)
+
+
+def test_a_pilot_alone_collection_resumes_whatever_expert_default_it_recorded(tmp_path):
+    from monoavoid.system.collect_collision import MANIFEST, CollectCollisionConfig, _check_manifest
+
+    config = CollectCollisionConfig(pilot="straight", depth="true", out_dir=str(tmp_path))
+    _check_manifest(tmp_path, config)
+    manifest = json.loads((tmp_path / MANIFEST).read_text())
+    manifest["config"]["expert"] = "improved"  # the default of its day; the pilot alone flew no expert
+    (tmp_path / MANIFEST).write_text(json.dumps(manifest))
+    _check_manifest(tmp_path, config)
+    (tmp_path / "h").mkdir()
+    hybrid = CollectCollisionConfig(hybrid="hybrid-expert", depth="true", out_dir=str(tmp_path / "h"))
+    _check_manifest(tmp_path / "h", hybrid)
+    manifest = json.loads((tmp_path / "h" / MANIFEST).read_text())
+    manifest["config"].pop("expert")  # recorded before the options were: the improved expert flew it
+    (tmp_path / "h" / MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match="expert='improved'"):
+        _check_manifest(tmp_path / "h", hybrid)
+
+
+def test_eval_collision_scores_a_predictor_on_what_it_learned_to_warn_of(tmp_path):
+    """collision_mix learned failures (collision or out of bounds), collision_rl collisions: eval-collision
+    labels the episodes as each predictor was trained, unless --labels says otherwise, and records which."""
+    from monoavoid.cli import _trained_on_labels
+    from tests.synthetic import synthetic_collision_shards
+
+    assert _trained_on_labels("collision_mix") == "failure"
+    assert _trained_on_labels("collision_rl") == "collision"
+    synthetic_collision_shards(tmp_path / "data")
+    for extra, labels in (([], "collision"), (["--labels", "failure"], "failure")):
+        out = tmp_path / f"{labels}.json"
+        assert main(["eval-collision", "--data", str(tmp_path / "data"), "--weights", "collision_rl", "--batches",
+                     "50", "--json", str(out), *extra]) == 0
+        assert json.loads(out.read_text())["labels"] == labels

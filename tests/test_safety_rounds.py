@@ -149,3 +149,28 @@ def test_a_predictor_with_a_folded_threshold_warns_when_flown_at_another(caplog)
         if threshold == 0.5:
             assert "folded" not in caplog.text  # at the default threshold: as chosen
     assert "threshold 0.95 folded in" in caplog.text
+
+
+def test_round_zero_data_of_another_pilot_is_refused_naming_the_folder(tmp_path):
+    """Round 0's data must be flights of the pilot the rounds guard: the paper-course policy's folder beside
+    policy_mix's rounds (the default since 2026-12-18) is refused before any flight."""
+    from monoavoid.registry import weights_path
+    from monoavoid.system.safety_rounds import SafetyRoundsConfig, check_open_loop_pilot
+    from monoavoid.weights_io import file_digest
+
+    def folder(name, pilot, policy):
+        (tmp_path / name).mkdir()
+        digest = {"policy": file_digest(weights_path(policy))} if policy else {}
+        (tmp_path / name / "manifest.json").write_text(json.dumps({"config": {"pilot": pilot, "policy_weights": policy},
+                                                                   "weights_sha256": digest}))
+        return str(tmp_path / name)
+
+    mine, other, straight = folder("mine", "rl", "policy_mix"), folder("other", "rl", "policy"), folder(
+        "straight", "straight", None)
+    check_open_loop_pilot(SafetyRoundsConfig(open_loop_data=(mine,)))
+    check_open_loop_pilot(SafetyRoundsConfig(open_loop_data=(other,), policy_weights="policy"))
+    with pytest.raises(ValueError, match=r"other.*another RL pilot"):
+        check_open_loop_pilot(SafetyRoundsConfig(open_loop_data=(mine, other)))
+    with pytest.raises(ValueError, match="straight pilot's flights"):
+        check_open_loop_pilot(SafetyRoundsConfig(open_loop_data=(straight,)))
+    check_open_loop_pilot(SafetyRoundsConfig(system="expert-only", open_loop_data=(straight,)))

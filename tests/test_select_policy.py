@@ -101,10 +101,12 @@ def test_the_ship_rule_needs_the_test_protocol_and_beats_the_shipped_policy():
                 "system_config": {"depth": "estimated"}, "completion_rate": completion, "collision_rate": collision}
         return base | changes
 
-    assert ship_verdict(summary(0.90, 0.05))[0]
-    assert not ship_verdict(summary(SHIPPED_TEST_COMPLETION, 0.05))[0]          # not above: a tie does not ship
-    assert ship_verdict(summary(0.90, SHIPPED_TEST_COLLISION))[0]               # at most the shipped collision
-    assert not ship_verdict(summary(0.90, SHIPPED_TEST_COLLISION + 0.001))[0]
+    better = SHIPPED_TEST_COMPLETION + 0.005
+    assert ship_verdict(summary(better, 0.0))[0]
+    assert not ship_verdict(summary(SHIPPED_TEST_COMPLETION, 0.0))[0]           # not above: a tie does not ship
+    assert ship_verdict(summary(better, SHIPPED_TEST_COLLISION))[0]             # at most the shipped collision
+    assert not ship_verdict(summary(better, SHIPPED_TEST_COLLISION + 0.001))[0]
+    assert not ship_verdict(summary(0.90, 0.05))[0]  # what beat the paper-course policy no longer beats the default
     for changes in ({"episodes": 999}, {"seed": 5_500_000}, {"course": "mix"},
                     {"system_config": {"depth": "true"}}, {"system": "hybrid-expert"}):
         ships, why = ship_verdict(summary(0.99, 0.0, **changes))

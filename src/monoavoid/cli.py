@@ -243,6 +243,15 @@ def _train_collision(args: argparse.Namespace) -> int:
     return 0
 
 
+def _trained_on_labels(weights: str) -> str:
+    """What a predictor learned to warn of (its sidecar's `config.labels`; older ones: collisions)."""
+    from monoavoid.registry import weights_path
+    from monoavoid.weights_io import load_tensors
+
+    _, sidecar = load_tensors(weights_path(weights), "monoavoid train-collision")
+    return str(sidecar.get("config", {}).get("labels") or "collision")
+
+
 def _eval_collision(args: argparse.Namespace) -> int:
     from monoavoid.registry import default_predictor
     from monoavoid.safety.data import load_collision_data
@@ -262,11 +271,13 @@ def _eval_collision(args: argparse.Namespace) -> int:
     # settings (it was reused whatever --course or --episodes said); a folder of one's own is read as it is.
     if args.data is None or (len(data_dirs) == 1 and not any(Path(data_dirs[0]).glob("shard_*.npz"))):
         collect_collision(CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed,
-                                                 out_dir=data_dirs[0], workers=args.workers, course=args.course))
-    weights = args.weights or default_predictor(args.pilot)
-    figures, _ = evaluate_collision(load_net(weights), load_collision_data(*data_dirs), seed=args.seed,
+                                                 out_dir=data_dirs[0], workers=args.workers, course=args.course,
+                                                 policy_weights=args.policy_weights))
+    weights = args.weights or default_predictor(args.pilot, policy_weights=args.policy_weights)
+    labels = args.labels or _trained_on_labels(weights)
+    figures, _ = evaluate_collision(load_net(weights), load_collision_data(*data_dirs, labels=labels), seed=args.seed,
                                     batches=args.batches, threshold=args.threshold)
-    figures.update(weights=str(weights), data_dir=", ".join(map(str, data_dirs)), seed=args.seed)
+    figures.update(weights=str(weights), data_dir=", ".join(map(str, data_dirs)), seed=args.seed, labels=labels)
     if args.json:
         atomic_write_text(Path(args.json), json.dumps(figures, indent=2))
     if args.figure:
@@ -799,6 +810,11 @@ def _add_collision_commands(sub) -> None:
     eval_c.add_argument("--weights",
                         help="predictor weights, a registered name or a path (default: the one trained beside the "
                              "shipped --pilot)")
+    eval_c.add_argument("--policy-weights", help="the RL pilot the fresh episodes fly (name or path; default: the "
+                                                 "shipped one, policy_mix; Table 5's: policy); --pilot rl only")
+    eval_c.add_argument("--labels", choices=["collision", "failure"],
+                        help="what a positive step leads to within the horizon (default: what the predictor was "
+                             "trained on, its sidecar's labels)")
     eval_c.add_argument("--batches", type=int, default=25_000)
     eval_c.add_argument("--threshold", type=float, default=0.5)
     eval_c.add_argument("--workers", type=int, default=2)

@@ -191,12 +191,14 @@ def run_training_benchmark(depth: str = "true", steps: int = 6000, envs: int = 2
 def run_evaluation_benchmark(system: str = "hybrid-expert", episodes: int = 20, workers: int = 2,
                              seed: int = 10_000) -> dict:
     """Wall-clock of `monoavoid evaluate` for `episodes` episodes, projected to 1000 (both cores)."""
+    from monoavoid.registry import DEFAULT_POLICY
     from monoavoid.system.evaluation import EvaluateConfig, evaluate
     from monoavoid.system.systems import SystemConfig
 
     summary = evaluate(EvaluateConfig(system=SystemConfig(system=system, depth="estimated"), episodes=episodes,
                                       seed=seed, workers=workers))
-    return {"system": system, "episodes": episodes, "workers": workers, "wall_s": summary["wall_clock_s"],
+    return {"system": system, "policy": DEFAULT_POLICY["estimated"], "episodes": episodes, "workers": workers,
+            "wall_s": summary["wall_clock_s"],
             "projected_min_per_1000_episodes": summary["wall_clock_s"] * 1000 / episodes / 60}
 
 
@@ -211,9 +213,9 @@ def machine_info(one_core: bool) -> dict:
     }
 
 
-PREDICTORS = ("collision_rl", "collision_rl_4frame", "collision_rl_ensemble", "collision_rl_ema")
-"""Shipped collision predictors timed per step: single frame, four frames, six four-frame networks (plain and
-with averaged weights)."""
+PREDICTORS = ("collision_mix", "collision_rl", "collision_rl_4frame", "collision_rl_ensemble", "collision_rl_ema")
+"""Shipped collision predictors timed per step: the default (single frame, track inputs), the paper-course single
+frame, four frames, six four-frame networks (plain and with averaged weights)."""
 
 
 def run_predictor_benchmark(steps: int = 500, repeats: int = 7) -> dict | None:

@@ -30,11 +30,13 @@ from monoavoid.system.closed_loop import fly_hybrid_and_record
 from monoavoid.system.systems import (
     DEPTHS,
     HYBRID_OPTIONS,
+    RECORDED_SINCE,
     HybridOptions,
     SystemConfig,
     depth_weights_for,
     make_system,
     predictor_for,
+    unused_settings,
 )
 from monoavoid.system.workers import check_backend, run_tasks
 from monoavoid.weights_io import changed_digests, read_json, weights_digests
@@ -192,11 +194,14 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
         previous = read_json(path, "restore it, or collect into a new folder")
         previous.setdefault("config", {}).setdefault("course", "paper")  # older folders flew the paper's course
         for key, before in (("hybrid", None), ("collision_weights", None), ("counterfactual", False),
-                            ("label_every", 1), *HybridOptions().hybrid_options().items()):
+                            ("label_every", 1), *{**HybridOptions().hybrid_options(), **RECORDED_SINCE}.items()):
             previous["config"].setdefault(key, before)  # older folders: the pilot alone, a hybrid at its defaults
+        # The hybrid's options are compared only where a hybrid flew and reads them (a pilot-alone folder recorded
+        # the expert default of its day, and flew no expert).
+        unused = set(HYBRID_OPTIONS) if config.hybrid is None else unused_settings(config.hybrid) & set(HYBRID_OPTIONS)
         for key in ("pilot", "seed", "depth", "episodes_per_shard", "policy_weights", "depth_weights", "course",
                     "hybrid", "collision_weights", "counterfactual", "label_every", *HYBRID_OPTIONS):
-            if previous["config"].get(key) != wanted["config"][key]:
+            if key not in unused and previous["config"].get(key) != wanted["config"][key]:
                 raise ValueError(f"{out} was collected with {key}={previous['config'].get(key)!r}, not "
                                  f"{wanted['config'][key]!r}; resume with the same settings or collect into a new "
                                  "folder")

@@ -22,7 +22,14 @@ import numpy as np
 
 from monoavoid.sim.courses import load_course
 from monoavoid.sim.rollout import rollout
-from monoavoid.system.systems import SystemConfig, depth_weights_for, make_system, predictor_for
+from monoavoid.system.systems import (
+    RECORDED_SINCE,
+    SystemConfig,
+    depth_weights_for,
+    make_system,
+    predictor_for,
+    unused_settings,
+)
 from monoavoid.system.workers import check_backend, run_tasks
 from monoavoid.weights_io import atomic_write_text, changed_digests, git_revision, read_json, weights_digests
 
@@ -215,10 +222,12 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
             raise ValueError(f"{csv_path} holds rows but no {path.name}, so what flew them is unknown; "
                              "evaluate into a new --csv (or delete this one)")
         saved = read_json(path, f"restore it, or evaluate into a new --csv (or delete {csv_path} and it)")
-        # A setting added since the rows were flown compares as its default (what flew them then).
-        defaults = asdict(SystemConfig())
+        # A setting added since the rows were flown compares as its default then (what flew them); one the
+        # system never reads is not compared.
+        defaults = {**asdict(SystemConfig()), **RECORDED_SINCE}
+        unused = unused_settings(config.system.system, config.system.trigger)
         changed = [f"system.{k}" for k in sorted(wanted["system"])
-                   if saved["system"].get(k, defaults.get(k)) != wanted["system"][k]]
+                   if k not in unused and saved["system"].get(k, defaults.get(k)) != wanted["system"][k]]
         changed += [key for key in ("seed", "course") if saved.get(key) != json.loads(json.dumps(wanted[key]))]
         if changed:
             raise ValueError(f"{csv_path} was flown with other settings ({', '.join(changed)}: "

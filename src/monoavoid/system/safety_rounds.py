@@ -23,14 +23,14 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from monoavoid.registry import weights_path
+from monoavoid.registry import DEFAULT_POLICY, weights_path
 from monoavoid.safety.data import check_track_width
 from monoavoid.safety.training import TrainCollisionConfig, train_collision
-from monoavoid.system.collect_collision import HYBRIDS, CollectCollisionConfig, collect_collision
+from monoavoid.system.collect_collision import HYBRIDS, MANIFEST, CollectCollisionConfig, collect_collision
 from monoavoid.system.evaluation import EvaluateConfig, evaluate
 from monoavoid.system.systems import HybridOptions, SystemConfig, predictor_for
 from monoavoid.system.workers import check_backend
-from monoavoid.weights_io import atomic_write_text, git_revision, load_tensors
+from monoavoid.weights_io import atomic_write_text, git_revision, load_tensors, read_json, weights_digests
 
 CHOICE_RULE = ("the round with the highest closed-loop validation completion; on a tie the lower collision rate, "
                "then the earlier round")
@@ -124,6 +124,30 @@ def _validate(config: SafetyRoundsConfig, weights: str, name: str) -> dict:
                                     "completion_rate_se", "episode_length_mean")}
 
 
+def check_open_loop_pilot(config: SafetyRoundsConfig) -> None:
+    """Round 0's data must be the flights of the pilot the rounds guard: a folder of another policy (the
+    paper-course `policy`'s `data/collision_rl` beside `policy_mix`'s rounds) is refused, naming it."""
+    nominal = SystemConfig(system=config.system).nominal
+    policy = (weights_path(config.policy_weights or DEFAULT_POLICY[config.depth]).resolve()
+              if nominal == "rl" else None)
+    wanted = weights_digests({"policy": str(policy) if policy else None}).get("policy")
+    for folder in config.open_loop_data:
+        manifest = Path(folder) / MANIFEST
+        if not manifest.is_file():
+            continue  # the trainer names a folder without data
+        saved = read_json(manifest, "restore it, or collect the folder again")
+        pilot = saved.get("config", {}).get("pilot")
+        if pilot is not None and pilot != nominal:
+            raise ValueError(f"{folder} holds the {pilot} pilot's flights; {config.system}'s nominal pilot is "
+                             f"{nominal}: pass --open-loop-data folders of `collect-collision --pilot {nominal}`")
+        flown = saved.get("weights_sha256", {}).get("policy")
+        if policy is not None and wanted and flown and flown != wanted:
+            raise ValueError(f"{folder} holds flights of another RL pilot ({saved['config'].get('policy_weights')}) "
+                             f"than the one the rounds guard ({policy}): collect round 0's data with "
+                             f"`collect-collision --pilot rl --policy-weights {config.policy_weights or policy.stem}`, "
+                             "or pass --policy-weights naming the pilot that flew it")
+
+
 def _reads(weights: str) -> dict:
     """What a predictor reads (its sidecar's inputs and history), for rounds.json."""
     _, sidecar = load_tensors(weights, "monoavoid train-collision")
@@ -138,7 +162,8 @@ def choose(rounds: list[dict]) -> int:
 
 def train_safety(config: SafetyRoundsConfig, progress: Callable[[str], None] | None = None) -> dict:
     """Run (or resume) rounds 0..K; write OUT/rounds.json after each; return it."""
-    if config.inputs == "track":  # refused now, not when round 1's training starts hours in
+    check_open_loop_pilot(config)  # refused now, not when round 1's training starts hours in
+    if config.inputs == "track":
         check_track_width(config.open_loop_data)
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)

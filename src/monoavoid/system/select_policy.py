@@ -28,14 +28,15 @@ SELECTION_RULE = """Written before any test course is flown (docs/policy.md, "Se
    rate, then the shorter mean completed length."""
 
 
-# The shipped policy on the 1000 Table 3 test courses (README, Table 6's `rl` column).
-SHIPPED_TEST_COMPLETION = 0.846
-SHIPPED_TEST_COLLISION = 0.134
+# The default policy on the 1000 Table 3 test courses: `policy_mix` since 2026-12-18 (README, Table 6's `rl`
+# column; before, the paper-course `policy`: 84.6 % / 13.4 %, the bar policy_mix passed).
+SHIPPED_TEST_COMPLETION = 0.989
+SHIPPED_TEST_COLLISION = 0.011
 SHIP_RULE = f"""Written before the test courses are flown (docs/policy.md, "Selection"): the chosen policy replaces
-`policy.safetensors` only if, on the 1000 Table 3 test courses (course seeds 10000+, estimated depth), its
-completion rate is above the shipped policy's {SHIPPED_TEST_COMPLETION:.1%} and its collision rate is at most
-{SHIPPED_TEST_COLLISION:.1%}, each flown on the depth CNN it was trained on (the shipped one: `depth`), which ships
-with it (`system.systems.depth_weights_for`)."""
+the default one (`registry.DEFAULT_POLICY`, `policy_mix`) only if, on the 1000 Table 3 test courses (course
+seeds 10000+, estimated depth), its completion rate is above the default's {SHIPPED_TEST_COMPLETION:.1%} and its
+collision rate is at most {SHIPPED_TEST_COLLISION:.1%}, each flown on the depth CNN it was trained on (the
+default's: `depth_mix`), which ships with it (`system.systems.depth_weights_for`)."""
 
 
 def ship_verdict(test_summary: dict) -> tuple[bool, str]:

@@ -121,6 +121,29 @@ class SystemConfig:
         return "rl" if self.system in ("rl", "hybrid-expert", "hybrid-astar") else "straight"
 
 
+RECORDED_SINCE = {"expert": "improved"}
+"""Settings whose default has changed, with the value that flew an evaluation or collection that did not record
+them (the expert default was "improved" until 2026-12-18): a resume compares a missing setting as this, not as
+today's default."""
+
+
+def unused_settings(system: str, trigger: str = "learned") -> set[str]:
+    """The SystemConfig fields that `system` never reads: a resume does not compare them (an rl evaluation
+    recorded the expert default of its day; it flew no expert)."""
+    unused: set[str] = set()
+    if system in ("rl", "straight", "dodge"):
+        unused |= {"expert", "astar", "astar_backups", "threshold", "collision_weights", "handback_cap", "trigger",
+                   "trigger_range_m"}
+    if system in ("hybrid-astar", "astar-only"):
+        unused.add("expert")
+    if system in ("hybrid-expert", "expert-only"):
+        unused |= {"astar", "astar_backups"}
+    if system not in ("rl", "hybrid-expert", "hybrid-astar"):
+        unused.add("policy_weights")
+    unused |= {"threshold", "collision_weights"} if trigger == "corridor" else {"trigger_range_m"}
+    return unused
+
+
 def ignored_settings(config: SystemConfig) -> list[str]:
     """Settings (away from their defaults) that change nothing for the system asked for, each named with its
     flag and who takes it: the command line refuses them, `make_system` warns (they used to be ignored in

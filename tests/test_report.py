@@ -46,3 +46,26 @@ def test_report_puts_ours_beside_the_paper(tmp_path):
 def test_reproduce_rejects_unknown_parts():
     with pytest.raises(ValueError, match="unknown parts"):
         ReproduceConfig(parts=("depth", "everything"))
+
+
+def test_reproduce_flies_the_paper_course_networks_and_the_improved_expert(tmp_path, monkeypatch):
+    """The reproduced tables were made with `policy`, `collision_rl` (or `collision_straight`), `depth` and the
+    improved expert; the defaults moved to the course-family networks, and reproduce must not follow them."""
+    from pathlib import Path
+
+    from monoavoid.system import reproduce
+
+    flown = []
+    monkeypatch.setattr(reproduce, "evaluate", lambda config, json_path: flown.append(config.system) or {})
+    weights = reproduce.shipped_weights()
+    config = ReproduceConfig(out_dir=str(tmp_path))
+    for system in ("rl", "hybrid-expert", "hybrid-astar", "expert-only"):
+        reproduce._evaluate(config, weights, system, system, episodes=1)
+    by_system = {c.system: c for c in flown}
+    for system in ("rl", "hybrid-expert", "hybrid-astar"):
+        assert Path(by_system[system].policy_weights).stem == "policy"
+    for system in ("hybrid-expert", "hybrid-astar"):
+        assert Path(by_system[system].collision_weights).stem == "collision_rl"
+    assert Path(by_system["expert-only"].collision_weights).stem == "collision_straight"
+    assert all(Path(c.depth_weights).stem == "depth" for c in flown)
+    assert by_system["hybrid-expert"].expert == by_system["expert-only"].expert == "improved"

@@ -40,8 +40,8 @@ def test_benchmark_writes_json(tmp_path):
     planner = json.loads(out.read_text())["planner"]
     assert planner["astar_plans"] == 3 and planner["astar_plan_ms_median"] > 0
     predictor = json.loads(out.read_text())["collision_predictor"]
-    assert set(predictor) == {"collision_rl_ms_per_step", "collision_rl_4frame_ms_per_step", "collision_rl_ensemble_ms_per_step",
-                              "collision_rl_ema_ms_per_step"}
+    assert set(predictor) == {"collision_mix_ms_per_step", "collision_rl_ms_per_step", "collision_rl_4frame_ms_per_step",
+                              "collision_rl_ensemble_ms_per_step", "collision_rl_ema_ms_per_step"}
     assert all(ms > 0 for ms in predictor.values())
     assert main(["benchmark", "--predictor-steps", "0"]) == 2  # a clear message, not a ZeroDivisionError
 

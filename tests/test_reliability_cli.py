@@ -396,3 +396,21 @@ def test_eval_collision_scores_a_predictor_on_what_it_learned_to_warn_of(tmp_pat
         assert main(["eval-collision", "--data", str(tmp_path / "data"), "--weights", "collision_rl", "--batches",
                      "50", "--json", str(out), *extra]) == 0
         assert json.loads(out.read_text())["labels"] == labels
+
+
+def test_a_setting_flagged_as_ignored_is_one_the_system_never_reads():
+    """`ignored_settings` (the user's messages) and `unused_settings` (what a resume skips) hold the same
+    knowledge: whatever the first flags for a system, the second lists as unread."""
+    from monoavoid.system.systems import SYSTEMS, SystemConfig, ignored_settings, unused_settings
+
+    changed = {"expert": "paper", "astar": "improved", "threshold": 0.3, "collision_weights": "x",
+               "policy_weights": "x", "trigger_range_m": 5.0}
+    for system in SYSTEMS:
+        for trigger in ("learned", "corridor"):
+            for name, value in changed.items():
+                flagged = ignored_settings(SystemConfig(system, trigger=trigger, **{name: value}))
+                if flagged:
+                    assert name in unused_settings(system, trigger), (system, trigger, name, flagged)
+                else:
+                    assert name not in unused_settings(system, trigger) or system in ("rl", "straight", "dodge"), (
+                        system, trigger, name)

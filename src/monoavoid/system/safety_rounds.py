@@ -30,7 +30,7 @@ from monoavoid.system.collect_collision import HYBRIDS, MANIFEST, CollectCollisi
 from monoavoid.system.evaluation import EvaluateConfig, evaluate
 from monoavoid.system.systems import HybridOptions, SystemConfig, predictor_for
 from monoavoid.system.workers import check_backend
-from monoavoid.weights_io import atomic_write_text, git_revision, load_tensors, read_json, weights_digests
+from monoavoid.weights_io import atomic_write_text, file_digest, git_revision, load_tensors, read_json
 
 CHOICE_RULE = ("the round with the highest closed-loop validation completion; on a tie the lower collision rate, "
                "then the earlier round")
@@ -128,9 +128,8 @@ def check_open_loop_pilot(config: SafetyRoundsConfig) -> None:
     """Round 0's data must be the flights of the pilot the rounds guard: a folder of another policy (the
     paper-course `policy`'s `data/collision_rl` beside `policy_mix`'s rounds) is refused, naming it."""
     nominal = SystemConfig(system=config.system).nominal
-    policy = (weights_path(config.policy_weights or DEFAULT_POLICY[config.depth]).resolve()
-              if nominal == "rl" else None)
-    wanted = weights_digests({"policy": str(policy) if policy else None}).get("policy")
+    policy = weights_path(config.policy_weights or DEFAULT_POLICY[config.depth]) if nominal == "rl" else None
+    wanted = file_digest(policy) if policy is not None else None
     for folder in config.open_loop_data:
         manifest = Path(folder) / MANIFEST
         if not manifest.is_file():
@@ -141,7 +140,7 @@ def check_open_loop_pilot(config: SafetyRoundsConfig) -> None:
             raise ValueError(f"{folder} holds the {pilot} pilot's flights; {config.system}'s nominal pilot is "
                              f"{nominal}: pass --open-loop-data folders of `collect-collision --pilot {nominal}`")
         flown = saved.get("weights_sha256", {}).get("policy")
-        if policy is not None and wanted and flown and flown != wanted:
+        if policy is not None and flown and flown != wanted:
             raise ValueError(f"{folder} holds flights of another RL pilot ({saved['config'].get('policy_weights')}) "
                              f"than the one the rounds guard ({policy}): collect round 0's data with "
                              f"`collect-collision --pilot rl --policy-weights {config.policy_weights or policy.stem}`, "

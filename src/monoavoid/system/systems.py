@@ -129,7 +129,8 @@ today's default."""
 
 def unused_settings(system: str, trigger: str = "learned") -> set[str]:
     """The SystemConfig fields that `system` never reads: a resume does not compare them (an rl evaluation
-    recorded the expert default of its day; it flew no expert)."""
+    recorded the expert default of its day; it flew no expert). `ignored_settings` words the same knowledge as
+    messages for the flags a user may set (a test keeps the two in step)."""
     unused: set[str] = set()
     if system in ("rl", "straight", "dodge"):
         unused |= {"expert", "astar", "astar_backups", "threshold", "collision_weights", "handback_cap", "trigger",

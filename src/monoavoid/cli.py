@@ -106,7 +106,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from monoavoid.system.evaluation import EvaluateConfig, evaluate, markdown_table
 
     config = EvaluateConfig(system=_system_config(args), episodes=args.episodes, seed=args.seed, workers=args.workers,
-                            csv_path=args.csv, backend=args.backend, address=args.address)
+                            csv_path=args.csv, backend=args.backend, address=args.address, reuse=tuple(args.reuse))
     with tqdm(total=args.episodes, unit="episode", desc=f"evaluate {args.system}") as bar:
         def progress(done: int, total: int) -> None:
             bar.n = done
@@ -126,7 +126,8 @@ def _evaluate_suite(args: argparse.Namespace) -> int:
         raise ValueError(f"--course {args.course} is not used by evaluate-suite: pass --courses NAME ... (the first "
                          "is the reference)")
     config = SuiteConfig(system=_system_config(args), episodes=args.episodes, seed=args.seed, workers=args.workers,
-                         out_dir=args.out, courses=tuple(args.courses), backend=args.backend, address=args.address)
+                         out_dir=args.out, courses=tuple(args.courses), backend=args.backend, address=args.address,
+                         reuse=tuple(args.reuse))
     result = evaluate_suite(config, progress=print)
     print(result["table"])
     print(f"plot: {result['plot']}")
@@ -479,6 +480,10 @@ def _add_evaluate(sub) -> None:
     _add_workers_flags(evaluation)
     evaluation.add_argument("--json", help="summary JSON (the per-episode CSV goes beside it unless --csv)")
     evaluation.add_argument("--csv", help="per-episode CSV; rerunning with the same path resumes")
+    evaluation.add_argument("--reuse", nargs="+", default=[], metavar="CSV",
+                            help="per-episode CSVs of other evaluations: their episodes with no hand-over are taken, "
+                                 "not flown (the same flights: the same nominal pilot, depth, course and, for a "
+                                 "guarded system, trigger; refused otherwise; docs/hybrid.md)")
     evaluation.set_defaults(func=_evaluate)
 
 
@@ -592,6 +597,9 @@ def _add_evaluate_suite(sub) -> None:
                        help="output folder (SYSTEM_COURSE.csv/.json, SYSTEM_suite.md/.png)")
     suite.add_argument("--courses", nargs="+", default=list(SUITE),
                        help="course names or .toml files; the first is the reference (default: the shipped suite)")
+    suite.add_argument("--reuse", nargs="+", default=[], metavar="[DIR:]SYSTEM",
+                       help="other systems' evaluate-suite outputs (in --out, or DIR): per course, their episodes "
+                            "with no hand-over are taken, not flown (as evaluate --reuse)")
     suite.set_defaults(func=_evaluate_suite)
 
     table = sub.add_parser("suite-table", help="one table of several systems' evaluate-suite outputs, per course, "

@@ -22,6 +22,7 @@ import numpy as np
 
 from monoavoid.sim.courses import load_course
 from monoavoid.sim.rollout import rollout
+from monoavoid.system.reuse import reusable_rows
 from monoavoid.system.systems import (
     RECORDED_SINCE,
     SystemConfig,
@@ -37,7 +38,7 @@ log = logging.getLogger(__name__)
 REQUIRED_FIELDS = ["seed", "outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m",
                    "collision_with", "collided_after_contingency", "wall_s", "error"]
 # Added later: a CSV written before them still resumes (its rows read them as empty).
-LATER_FIELDS = ["handback_alarms", "releases", "depth_mae_m"]
+LATER_FIELDS = ["handback_alarms", "releases", "depth_mae_m", "reused_from"]
 FIELDS = REQUIRED_FIELDS + LATER_FIELDS
 
 
@@ -52,6 +53,9 @@ class EvaluateConfig:
     """Where the workers run: "local" (spawned processes) or "ray" (Ray actors; docs/ray.md)."""
     address: str | None = None
     """--backend ray: the cluster to join (None: start a local Ray)."""
+    reuse: tuple[str, ...] = ()
+    """CSVs of other evaluations whose episodes with no hand-over are this one's flights (`system.reuse`): taken,
+    not flown. Not a setting of the rows (a reused row is the flight these settings fly)."""
 
     def __post_init__(self) -> None:
         check_backend(self.backend, self.address)
@@ -159,6 +163,8 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
         "handback_alarms_per_episode": _mean_of_known(flown, "handback_alarms"),
         "releases_per_episode": _mean_of_known(flown, "releases"),
         "depth_mae_m": _mean_of_known(flown, "depth_mae_m"),
+        "reused_episodes": sum(bool(r.get("reused_from")) for r in rows),
+        "reused_from": sorted({r["reused_from"] for r in rows if r.get("reused_from")}),
         "episode_length_mean": float(completed.mean()) if len(completed) else None,
         "episode_length_se": float(completed.std(ddof=1) / math.sqrt(len(completed))) if len(completed) > 1 else None,
         "completion_rate_se": math.sqrt(rate("completed") * (1 - rate("completed")) / n),
@@ -174,6 +180,8 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
             "releases": "times the hand-back cap let the nominal pilot fly unchecked (--handback-cap)",
             "depth_mae_m": "the depth CNN's mean absolute error (m) over the 9x16 cells of the frames flown, "
                            "mean over episodes (None on true depth)",
+            "reused_episodes": "episodes with no hand-over taken from another evaluation's CSV (--reuse): the same "
+                               "flights, not flown again (monoavoid.system.reuse)",
         },
     }
 
@@ -291,6 +299,11 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
     if csv_path is not None:
         _check_settings(csv_path, config, resuming=csv_path.exists() and csv_path.stat().st_size > 0)
     todo = [s for s in seeds if s not in done]
+    reused: dict[int, dict] = {}
+    wanted = resolved_settings(config) if config.reuse else {}
+    for source in config.reuse:  # the first source that has a seed's flight gives it
+        reused |= {s: r for s, r in reusable_rows(source, wanted, set(todo)).items() if s not in reused}
+    todo = [s for s in todo if s not in reused]
     start = time.perf_counter()
     handle = None
     writer = None
@@ -323,6 +336,11 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
         if progress:
             progress(len(finished), len(seeds))
 
+    if reused:
+        log.info("%d of %d episodes taken from %s (no hand-over: the same flights)", len(reused), len(seeds),
+                 ", ".join(config.reuse))
+    for seed in sorted(reused):
+        record(seed, reused[seed], None)
     try:
         run_tasks(make_system, (config.system,), _fly, todo, config.workers, record, config.backend, config.address)
     finally:

@@ -40,6 +40,9 @@ class SuiteConfig:
     backend: str = "local"
     address: str | None = None
     """Where the workers run (EvaluateConfig's backend and address)."""
+    reuse: tuple[str, ...] = ()
+    """[DIR:]SYSTEM: other systems' suite outputs (DIR defaults to `out_dir`) whose episodes with no hand-over are
+    taken on each course they flew (`EvaluateConfig.reuse`)."""
 
     def __post_init__(self) -> None:
         check_backend(self.backend, self.address)
@@ -51,6 +54,15 @@ class SuiteConfig:
 
 def _stem(course: str) -> str:
     return Path(course).stem
+
+
+def _reuse_paths(config: SuiteConfig, course_name: str) -> list[Path]:
+    """The CSVs `config.reuse` names for one course ([DIR:]SYSTEM -> DIR/SYSTEM_COURSE.csv)."""
+    paths = []
+    for item in config.reuse:
+        folder, _, system = item.rpartition(":")
+        paths.append(Path(folder or config.out_dir) / f"{system}_{course_name}.csv")
+    return paths
 
 
 def _outcomes(csv_path: Path, seeds: set[int] | None = None) -> dict[int, str]:
@@ -121,10 +133,11 @@ def evaluate_suite(config: SuiteConfig, progress: Callable[[str], None] | None =
         if progress:
             progress(f"{system} on {name}: {config.episodes} courses from seed {config.seed}")
         stem = out / f"{system}_{name}"
+        reuse = tuple(str(p) for p in _reuse_paths(config, name) if p.exists())
         summaries[name] = evaluate(EvaluateConfig(system=replace(config.system, course=course),
                                                   episodes=config.episodes, seed=config.seed, workers=config.workers,
                                                   csv_path=str(stem.with_suffix(".csv")), backend=config.backend,
-                                                  address=config.address), stem.with_suffix(".json"))
+                                                  address=config.address, reuse=reuse), stem.with_suffix(".json"))
         outcomes[name] = _outcomes(stem.with_suffix(".csv"), {config.seed + i for i in range(config.episodes)})
     reference = _stem(config.courses[0])
     changes = {name: paired_change(outcomes[reference], outcomes[name]) for name in summaries}
@@ -134,14 +147,19 @@ def evaluate_suite(config: SuiteConfig, progress: Callable[[str], None] | None =
     result = {"system": system, "system_config": asdict(config.system), "episodes": config.episodes,
               "seed": config.seed, "courses": list(config.courses), "git_revision": git_revision(),
               "table": table, "plot": str(plot),
-              "per_course": {name: {k: summaries[name][k] for k in (
-                  "completion_rate", "collision_rate", "out_of_bounds_rate", "timeout_rate", "episode_length_mean",
-                  "contingency_activation_rate", "wall_clock_s")} | {"depth_mae_m": summaries[name].get("depth_mae_m"),
-                                                                     "completion_change_vs_reference": changes[name][0],
-                                                                     "completion_change_se": changes[name][1]}
-                  for name in summaries}}
+              "per_course": {name: _course_figures(summaries[name], changes[name]) for name in summaries}}
     atomic_write_text(out / f"{system}_suite.json", json_text(result))
     return result
+
+
+def _course_figures(summary: dict, change: tuple[float, float]) -> dict:
+    """One course's line of the suite JSON: the contract's rates, and the paired change against the reference."""
+    keys = ("completion_rate", "collision_rate", "out_of_bounds_rate", "timeout_rate", "episode_length_mean",
+            "contingency_activation_rate", "wall_clock_s")
+    return ({k: summary[k] for k in keys} | {"depth_mae_m": summary.get("depth_mae_m"),
+                                             "reused_episodes": summary.get("reused_episodes", 0),
+                                             "completion_change_vs_reference": change[0],
+                                             "completion_change_se": change[1]})
 
 
 @dataclass(frozen=True)

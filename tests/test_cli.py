@@ -164,7 +164,7 @@ def test_an_evaluation_csv_from_before_the_hand_back_columns_still_resumes(tmp_p
 
     from monoavoid.system.evaluation import FIELDS, REQUIRED_FIELDS, _mean_of_known, read_rows
 
-    assert set(FIELDS) - set(REQUIRED_FIELDS) == {"handback_alarms", "releases", "depth_mae_m"}
+    assert set(FIELDS) - set(REQUIRED_FIELDS) == {"handback_alarms", "releases", "depth_mae_m", "reused_from"}
     path = tmp_path / "old.csv"
     with open(path, "w", newline="") as handle:
         writer = csv.DictWriter(handle, REQUIRED_FIELDS)  # the header an older release wrote

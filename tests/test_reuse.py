@@ -15,20 +15,27 @@ from monoavoid.system.systems import SystemConfig
 SEEDS = {11, 12, 13}
 
 
+def _rows(source, target, seeds) -> dict[int, dict]:
+    return reusable_rows(source, target, seeds)[0]
+
+
 def _settings(**system) -> dict:
     return resolved_settings(EvaluateConfig(system=SystemConfig(**{"depth": "true", **system}), seed=11))
 
 
-def _source(tmp_path: Path, name: str = "source", **system) -> Path:
-    """A CSV of three episodes, the second with a hand-over, and the settings file an evaluation writes."""
+def _source(tmp_path: Path, name: str = "source", handovers: tuple[int, ...] = (0, 2, 0), depth_mae: str = "",
+            reused_from: str = "", **system) -> Path:
+    """A CSV of episodes on seeds 11, 12, ... (the second with a hand-over, by default) and the settings file an
+    evaluation writes."""
     path = tmp_path / f"{name}.csv"
     with open(path, "w", newline="") as handle:
         writer = csv.DictWriter(handle, FIELDS)
         writer.writeheader()
-        for seed, activations in ((11, 0), (12, 2), (13, 0)):
+        for seed, activations in enumerate(handovers, start=11):
             writer.writerow({k: "" for k in FIELDS} | {
                 "seed": seed, "outcome": "completed", "steps": 340, "nominal_steps": 340, "contingency_steps": 0,
-                "activations": activations, "final_x_m": 100.0, "collided_after_contingency": 0, "wall_s": 1.0})
+                "activations": activations, "final_x_m": 100.0, "collided_after_contingency": 0, "wall_s": 1.0,
+                "depth_mae_m": depth_mae, "reused_from": reused_from})
     settings = {**_settings(**system), "git_revisions": ["test"]}
     path.with_name(path.name + ".settings.json").write_text(json.dumps(settings))
     return path
@@ -36,26 +43,26 @@ def _source(tmp_path: Path, name: str = "source", **system) -> Path:
 
 def test_a_hybrid_takes_the_episodes_another_contingency_never_flew(tmp_path):
     source = _source(tmp_path, system="hybrid-expert")
-    rows = reusable_rows(source, _settings(system="hybrid-astar"), SEEDS)
+    rows = _rows(source, _settings(system="hybrid-astar"), SEEDS)
     assert sorted(rows) == [11, 13]
     assert all(row["reused_from"] == str(source) for row in rows.values())
-    assert sorted(reusable_rows(source, _settings(system="rl"), SEEDS)) == [11, 13]  # the pilot alone
-    assert sorted(reusable_rows(source, _settings(system="hybrid-astar"), {13})) == [13]  # only the seeds asked
+    assert sorted(_rows(source, _settings(system="rl"), SEEDS)) == [11, 13]  # the pilot alone
+    assert sorted(_rows(source, _settings(system="hybrid-astar"), {13})) == [13]  # only the seeds asked
 
 
 def test_the_same_evaluation_gives_every_row(tmp_path):
     source = _source(tmp_path, system="hybrid-expert")
-    assert sorted(reusable_rows(source, _settings(system="hybrid-expert"), SEEDS)) == [11, 12, 13]
+    assert sorted(_rows(source, _settings(system="hybrid-expert"), SEEDS)) == [11, 12, 13]
     other_expert = _settings(system="hybrid-expert", expert="paper")  # a contingency apart: no hand-over rows only
-    assert sorted(reusable_rows(source, other_expert, SEEDS)) == [11, 13]
+    assert sorted(_rows(source, other_expert, SEEDS)) == [11, 13]
 
 
 def test_a_lower_threshold_stands_for_a_higher_one_not_the_reverse(tmp_path):
     low = _source(tmp_path, "low", system="hybrid-expert", threshold=0.5)
-    assert sorted(reusable_rows(low, _settings(system="hybrid-expert", threshold=0.8), SEEDS)) == [11, 13]
+    assert sorted(_rows(low, _settings(system="hybrid-expert", threshold=0.8), SEEDS)) == [11, 13]
     high = _source(tmp_path, "high", system="hybrid-expert", threshold=0.8)
     with pytest.raises(ValueError, match=r"threshold 0.8 .above this one's 0.5"):
-        reusable_rows(high, _settings(system="hybrid-expert", threshold=0.5), SEEDS)
+        _rows(high, _settings(system="hybrid-expert", threshold=0.5), SEEDS)
 
 
 @pytest.mark.parametrize("source_system, target, match", [
@@ -70,16 +77,16 @@ def test_a_lower_threshold_stands_for_a_higher_one_not_the_reverse(tmp_path):
 def test_a_source_flown_otherwise_is_refused_naming_what_differs(tmp_path, source_system, target, match):
     source = _source(tmp_path, system=source_system)
     with pytest.raises(ValueError, match=match):
-        reusable_rows(source, _settings(**target), SEEDS)
+        _rows(source, _settings(**target), SEEDS)
 
 
 def test_a_source_without_its_settings_is_refused(tmp_path):
     source = _source(tmp_path, system="hybrid-expert")
     source.with_name(source.name + ".settings.json").unlink()
     with pytest.raises(ValueError, match="so what flew its episodes is unknown"):
-        reusable_rows(source, _settings(system="rl"), SEEDS)
+        _rows(source, _settings(system="rl"), SEEDS)
     with pytest.raises(ValueError, match="no such file"):
-        reusable_rows(tmp_path / "missing.csv", _settings(system="rl"), SEEDS)
+        _rows(tmp_path / "missing.csv", _settings(system="rl"), SEEDS)
 
 
 @pytest.mark.slow
@@ -95,7 +102,8 @@ def test_reused_episodes_are_the_flights_flown_in_full(tmp_path):
     source = read_rows(tmp_path / "source.csv")
     quiet = sorted(s for s, r in source.items() if r["activations"] == "0")
     assert 0 < len(quiet) < len(source), "the seeds must include episodes with and without a hand-over"
-    columns = ("outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m", "collision_with")
+    columns = ("outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m", "collision_with",
+               "collided_after_contingency", "handback_alarms", "releases", "depth_mae_m")
     for system in ("hybrid-astar", "rl"):
         summary = run(system, f"{system}_reused", (str(tmp_path / "source.csv"),))
         assert summary["reused_episodes"] == len(quiet)
@@ -111,3 +119,60 @@ def test_the_suite_reuses_each_course_from_the_system_named():
 
     config = SuiteConfig(system=SystemConfig(system="rl"), out_dir="out/s", reuse=("hybrid-expert", "o/x:hybrid-astar"))
     assert _reuse_paths(config, "fog") == [Path("out/s/hybrid-expert_fog.csv"), Path("o/x/hybrid-astar_fog.csv")]
+
+
+def test_an_evaluation_takes_the_rows_and_keeps_them_and_who_flew_them(tmp_path):
+    source = _source(tmp_path, handovers=(0, 0), system="hybrid-expert")
+    target = tmp_path / "rl.csv"
+    config = EvaluateConfig(system=SystemConfig(system="rl", depth="true"), episodes=2, seed=11, workers=1,
+                            csv_path=str(target), reuse=(str(source),))
+    summary = evaluate(config)  # nothing left to fly
+    assert summary["reused_episodes"] == 2 and summary["reused_from"] == [str(source)]
+    rows = read_rows(target)
+    assert sorted(rows) == [11, 12] and {r["reused_from"] for r in rows.values()} == {str(source)}
+    assert {r["handback_alarms"] for r in rows.values()} == {"0"}  # an older source's empty column, filled
+    settings = json.loads(target.with_name("rl.csv.settings.json").read_text())
+    assert "test" in settings["git_revisions"]  # the revision that flew the reused rows is kept
+    again = evaluate(EvaluateConfig(system=config.system, episodes=2, seed=11, workers=1, csv_path=str(target)))
+    assert again["reused_episodes"] == 2  # a resume without --reuse keeps them, flying nothing
+
+
+def test_a_chain_of_reuses_names_the_csv_that_flew_each_row(tmp_path):
+    source = _source(tmp_path, reused_from="first.csv", system="hybrid-expert")
+    assert {r["reused_from"] for r in _rows(source, _settings(system="rl"), SEEDS).values()} == {"first.csv"}
+
+
+def test_rows_without_the_depth_error_are_refused_on_estimated_depth(tmp_path):
+    """Only the flown rows would carry it: the mean would describe the episodes that handed over."""
+    estimated = {"system": "hybrid-expert", "depth": "estimated"}
+    with pytest.raises(ValueError, match="before the depth CNN's error was recorded"):
+        _rows(_source(tmp_path, **estimated), _settings(**{**estimated, "system": "rl"}), SEEDS)
+    fine = _source(tmp_path, "fine", depth_mae="0.31", **estimated)
+    assert sorted(_rows(fine, _settings(**{**estimated, "system": "rl"}), SEEDS)) == [11, 13]
+
+
+def test_settings_without_weights_digests_are_refused_saying_so(tmp_path):
+    source = _source(tmp_path, system="hybrid-expert")
+    settings_path = source.with_name(source.name + ".settings.json")
+    settings = json.loads(settings_path.read_text())
+    del settings["weights_sha256"]
+    settings_path.write_text(json.dumps(settings))
+    with pytest.raises(ValueError, match="its settings predate weights digests"):
+        _rows(source, _settings(system="rl"), SEEDS)
+
+
+def test_the_corridor_trigger_compares_its_range_and_threshold(tmp_path):
+    corridor = {"system": "hybrid-expert", "trigger": "corridor"}
+    source = _source(tmp_path, **corridor, threshold=1.0)  # p <= 1.0 always: it never hands over
+    with pytest.raises(ValueError, match=r"threshold 1\.0"):
+        _rows(source, _settings(**corridor), SEEDS)
+    ranged = _source(tmp_path, "ranged", **corridor, trigger_range_m=6.0)
+    with pytest.raises(ValueError, match=r"trigger range 6\.0 m"):
+        _rows(ranged, _settings(**{**corridor, "system": "hybrid-astar"}), SEEDS)
+
+
+def test_the_suite_refuses_a_reuse_that_names_no_system():
+    from monoavoid.system.suite import SuiteConfig
+
+    with pytest.raises(ValueError, match="--reuse hybrid_expert: name a system's suite output"):
+        SuiteConfig(system=SystemConfig(system="rl"), reuse=("hybrid_expert",))

@@ -182,6 +182,7 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
                            "mean over episodes (None on true depth)",
             "reused_episodes": "episodes with no hand-over taken from another evaluation's CSV (--reuse): the same "
                                "flights, not flown again (monoavoid.system.reuse)",
+            "reused_from": "the CSVs that flew the reused episodes (each row's reused_from column)",
         },
     }
 
@@ -274,6 +275,35 @@ def json_text(value: dict) -> str:
     return json.dumps(clean(value), indent=2, allow_nan=False)
 
 
+def _reused(config: EvaluateConfig, seeds: list[int]) -> tuple[dict[int, dict], list[str]]:
+    """The rows `config.reuse` gives for `seeds` (the first source that has a seed's flight gives it), and the
+    revisions that flew them; told, not refused, when this revision is not among them (as a resume)."""
+    reused: dict[int, dict] = {}
+    revisions: list[str] = []
+    if not config.reuse:
+        return reused, revisions
+    wanted = resolved_settings(config)
+    for source in config.reuse:
+        rows, flown_by = reusable_rows(source, wanted, set(seeds) - set(reused))
+        if rows:
+            log.info("%s: %d episode(s) taken (no hand-over: the same flights)", source, len(rows))
+            reused |= rows
+            revisions += [r for r in flown_by if r not in revisions]
+    if reused and git_revision() not in revisions:
+        log.warning("reusing episodes flown at revision(s) %s with revision %s; if the code that flies changed in "
+                    "between, fly them instead", ", ".join(revisions), git_revision())
+    return reused, revisions
+
+
+def _add_revisions(csv_path: Path, revisions: list[str]) -> None:
+    """Keep the revisions that flew the reused rows in the settings beside the CSV."""
+    path = csv_path.with_name(csv_path.name + ".settings.json")
+    saved = read_json(path, "evaluate into a new --csv")
+    kept = saved.get("git_revisions") or []
+    saved["git_revisions"] = kept + [r for r in revisions if r not in kept]
+    atomic_write_text(path, json.dumps(saved, indent=2))
+
+
 def _check_output_path(path: Path | None, flag: str) -> None:
     if path is not None and path.is_dir():
         raise ValueError(f"{flag} {path} is a directory; give a file path (e.g. {path / 'summary.json'})")
@@ -299,11 +329,10 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
     if csv_path is not None:
         _check_settings(csv_path, config, resuming=csv_path.exists() and csv_path.stat().st_size > 0)
     todo = [s for s in seeds if s not in done]
-    reused: dict[int, dict] = {}
-    wanted = resolved_settings(config) if config.reuse else {}
-    for source in config.reuse:  # the first source that has a seed's flight gives it
-        reused |= {s: r for s, r in reusable_rows(source, wanted, set(todo)).items() if s not in reused}
+    reused, reused_revisions = _reused(config, todo)
     todo = [s for s in todo if s not in reused]
+    if csv_path is not None and reused:
+        _add_revisions(csv_path, reused_revisions)
     start = time.perf_counter()
     handle = None
     writer = None
@@ -336,9 +365,6 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
         if progress:
             progress(len(finished), len(seeds))
 
-    if reused:
-        log.info("%d of %d episodes taken from %s (no hand-over: the same flights)", len(reused), len(seeds),
-                 ", ".join(config.reuse))
     for seed in sorted(reused):
         record(seed, reused[seed], None)
     try:

@@ -49,7 +49,9 @@ def same_evaluation(target: dict, source: dict) -> bool:
     from monoavoid.system.systems import unused_settings
 
     t, s = target["system"], _with_defaults(source["system"])
-    unused = unused_settings(t["system"], t["trigger"])
+    # The course is compared resolved (`_differences`), not by name; the threshold always (HybridPilot reads it
+    # with the corridor trigger too, whose alarm is 0 or 1).
+    unused = unused_settings(t["system"], t["trigger"]) - {"threshold"} | {"course"}
     return (all(s.get(k) == v for k, v in t.items() if k not in unused and not k.endswith("_weights"))
             and _differences(target, source) == [])
 
@@ -63,12 +65,14 @@ def _differences(target: dict, source: dict) -> list[str]:
     sha_s, sha_t = source.get("weights_sha256") or {}, target["weights_sha256"]
     learned = t["system"] in GUARDED and t["trigger"] == "learned"
     for role in ["depth", "policy"] + (["collision"] if learned else []):
-        if sha_t.get(role) != sha_s.get(role):
+        if role in sha_t and role not in sha_s:
+            differ.append(f"{role} weights of unknown content (its settings predate weights digests)")
+        elif sha_t.get(role) != sha_s.get(role):
             differ.append(f"{role} weights {s.get(f'{role}_weights')} (here {t.get(f'{role}_weights')})")
     if t["system"] in GUARDED:
         if s["trigger"] != t["trigger"]:
             differ.append(f"trigger {s['trigger']!r} (here {t['trigger']!r})")
-        elif learned and not s["threshold"] <= t["threshold"]:
+        elif not s["threshold"] <= t["threshold"]:
             differ.append(f"threshold {s['threshold']} (above this one's {t['threshold']}: where it stayed quiet, "
                           "this one may have fired)")
         elif not learned and s["trigger_range_m"] != t["trigger_range_m"]:
@@ -98,10 +102,15 @@ def check_reusable(target: dict, source: dict, source_csv: Path) -> None:
                          "system's flights; reuse an evaluation that differs only in the contingency")
 
 
-def reusable_rows(source_csv: str | Path, target: dict, seeds: set[int]) -> dict[int, dict]:
+NO_HANDOVER = {"handback_alarms": "0", "releases": "0"}
+"""What a row with no hand-over holds in the columns added after some CSVs were written."""
+
+
+def reusable_rows(source_csv: str | Path, target: dict, seeds: set[int]) -> tuple[dict[int, dict], list[str]]:
     """The rows of `source_csv` for `seeds` that are this evaluation's flights (those in which nothing handed
     over; all of them from the same evaluation), each marked with `reused_from` (the CSV that flew it, kept
-    through a chain of reuses). ValueError if the source is missing or was flown otherwise (`check_reusable`)."""
+    through a chain of reuses), and the code revisions that flew them. ValueError if the source is missing, was
+    flown otherwise (`check_reusable`), or lacks the depth CNN's error that this evaluation's rows carry."""
     from monoavoid.system.evaluation import read_rows
 
     path = Path(source_csv)
@@ -113,5 +122,13 @@ def reusable_rows(source_csv: str | Path, target: dict, seeds: set[int]) -> dict
     source = read_json(settings, "restore it or reuse another evaluation")
     check_reusable(target, source, path)
     every_row = same_evaluation(target, source)
-    return {seed: {**row, "reused_from": row.get("reused_from") or str(path)}
-            for seed, row in read_rows(path, seeds).items() if every_row or row["activations"] == "0"}
+    rows = {seed: row for seed, row in read_rows(path, seeds).items() if every_row or row["activations"] == "0"}
+    if target["system"]["depth"] == "estimated" and any(not row.get("depth_mae_m") for row in rows.values()):
+        # Only the flown rows would carry it: the mean would describe the episodes that handed over.
+        raise ValueError(f"--reuse {path}: its rows were flown before the depth CNN's error was recorded "
+                         "(depth_mae_m); reuse a newer evaluation, or fly these episodes")
+    for row in rows.values():
+        if row["activations"] == "0":
+            row.update({k: v for k, v in NO_HANDOVER.items() if not row.get(k)})
+        row["reused_from"] = row.get("reused_from") or str(path)
+    return rows, list(source.get("git_revisions") or ["unrecorded"])

@@ -8,6 +8,7 @@ The suite's seeds (SUITE_SEED + i) are used by no training run and by no other t
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
@@ -17,10 +18,11 @@ import numpy as np
 
 from monoavoid.sim.courses import SUITE, course_path, load_course
 from monoavoid.system.evaluation import EvaluateConfig, evaluate, json_text, read_rows
-from monoavoid.system.systems import SystemConfig
+from monoavoid.system.systems import SYSTEMS, SystemConfig
 from monoavoid.system.workers import check_backend
 from monoavoid.weights_io import atomic_write_text, git_revision
 
+log = logging.getLogger(__name__)
 SUITE_SEED = 30_000_000
 """First course seed of the suite, met by no other range: the policy trains on seed * 100,000 + episode (sweep
 seeds 0-2) and evaluates on 5,000,000+, select-policy 5,500,000+, the collision data 0-7,999, Table 6 10,000+,
@@ -50,6 +52,10 @@ class SuiteConfig:
             raise ValueError("courses must name at least one course")
         for course in self.courses:
             course_path(course)  # a missing course is refused before anything flies
+        for item in self.reuse:
+            if item.rpartition(":")[2] not in SYSTEMS:
+                raise ValueError(f"--reuse {item}: name a system's suite output as [DIR:]SYSTEM, SYSTEM one of "
+                                 f"{', '.join(SYSTEMS)}")
 
 
 def _stem(course: str) -> str:
@@ -133,7 +139,10 @@ def evaluate_suite(config: SuiteConfig, progress: Callable[[str], None] | None =
         if progress:
             progress(f"{system} on {name}: {config.episodes} courses from seed {config.seed}")
         stem = out / f"{system}_{name}"
-        reuse = tuple(str(p) for p in _reuse_paths(config, name) if p.exists())
+        sources = _reuse_paths(config, name)
+        for missing in (p for p in sources if not p.exists()):
+            log.warning("--reuse: no %s; the episodes it would give on %s are flown", missing, name)
+        reuse = tuple(str(p) for p in sources if p.exists())
         summaries[name] = evaluate(EvaluateConfig(system=replace(config.system, course=course),
                                                   episodes=config.episodes, seed=config.seed, workers=config.workers,
                                                   csv_path=str(stem.with_suffix(".csv")), backend=config.backend,

@@ -32,7 +32,10 @@ GUARDED = ("hybrid-expert", "hybrid-astar", "expert-only", "astar-only")
 
 
 def _nominal(system: str) -> str:
-    return "rl" if system in ("rl", "hybrid-expert", "hybrid-astar") else "straight"
+    """The pilot `system` is built around (`SystemConfig.nominal`, the one rule for it)."""
+    from monoavoid.system.systems import SystemConfig
+
+    return SystemConfig(system=system).nominal
 
 
 def _with_defaults(system: dict) -> dict:

@@ -69,3 +69,34 @@ def test_reproduce_flies_the_paper_course_networks_and_the_improved_expert(tmp_p
     assert Path(by_system["expert-only"].collision_weights).stem == "collision_straight"
     assert all(Path(c.depth_weights).stem == "depth" for c in flown)
     assert by_system["hybrid-expert"].expert == by_system["expert-only"].expert == "improved"
+
+
+def test_reproduce_flies_hybrid_expert_first_and_each_threshold_reuses_what_was_flown(tmp_path, monkeypatch):
+    """Table 6's rl and hybrid-astar take hybrid-expert's quiet courses; a sweep threshold takes the lower
+    thresholds' and, from 0.5 up, Table 6's hybrid-expert row (flown at 0.5 on the same seeds)."""
+    from pathlib import Path
+
+    from monoavoid.system import report, reproduce
+
+    flown = []
+
+    def fake_evaluate(config, json_path):
+        flown.append((config.system.system, config.system.threshold, [Path(p).name for p in config.reuse]))
+        Path(config.csv_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(config.csv_path).write_text("seed\n")
+        return {"episodes": config.episodes}
+
+    monkeypatch.setattr(reproduce, "evaluate", fake_evaluate)
+    monkeypatch.setattr(report, "plot_threshold_sweep", lambda sweep, path: path)
+    monkeypatch.setattr(report, "write_report", lambda results, path: path)
+    reproduce.reproduce(ReproduceConfig(out_dir=str(tmp_path), parts=("systems", "sweep"), episodes=2,
+                                        other_episodes=1, sweep_episodes=1, sweep_thresholds=(0.7, 0.3, 0.5)),
+                        progress=lambda _: None)
+    table6, sweep = flown[:4], flown[4:]
+    assert table6[0] == ("hybrid-expert", 0.5, [])
+    assert {row[0]: row[2] for row in table6[1:]} == {"hybrid-astar": ["hybrid-expert.csv"],
+                                                      "rl": ["hybrid-expert.csv"], "expert-only": []}
+    assert sweep == [("hybrid-expert", 0.3, []),
+                     ("hybrid-expert", 0.5, ["sweep_hybrid-expert_0.3.csv", "hybrid-expert.csv"]),
+                     ("hybrid-expert", 0.7, ["sweep_hybrid-expert_0.3.csv", "sweep_hybrid-expert_0.5.csv",
+                                             "hybrid-expert.csv"])]

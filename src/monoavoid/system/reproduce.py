@@ -146,7 +146,8 @@ def _cached(path: Path, make: Callable[[], dict]) -> dict:
 
 
 def _evaluate(config: ReproduceConfig, weights: dict[str, str], name: str, system: str, episodes: int,
-              depth: str = "estimated", policy: str = "policy", threshold: float = 0.5) -> dict:
+              depth: str = "estimated", policy: str = "policy", threshold: float = 0.5,
+              reuse: tuple[str, ...] = ()) -> dict:
     out = Path(config.out_dir) / "evaluations"
     collision = weights["collision_straight" if system == "expert-only" else "collision_rl"]
     # The paper's pipeline as it was reproduced: the paper-course networks and the improved expert (the defaults
@@ -161,7 +162,7 @@ def _evaluate(config: ReproduceConfig, weights: dict[str, str], name: str, syste
         if summary["episodes"] == episodes:
             return summary
     return evaluate(EvaluateConfig(system=system_config, episodes=episodes, seed=config.seed, workers=config.workers,
-                                   csv_path=str(out / f"{name}.csv")), json_path)
+                                   csv_path=str(out / f"{name}.csv"), reuse=reuse), json_path)
 
 
 def machine_description() -> dict:
@@ -255,21 +256,32 @@ def reproduce(config: ReproduceConfig, progress: Callable[[str], None] = print) 
         results["wall_clock_s"]["collision"] = time.perf_counter() - start
     if "systems" in config.parts:
         results["systems"] = {}
-        for system in TABLE6:
+        hybrid_expert = str(Path(config.out_dir) / "evaluations" / "hybrid-expert.csv")
+        # hybrid-expert first: the courses it never handed over on are rl's and hybrid-astar's flights too
+        # (`system.reuse`), so those two fly only the others.
+        for system in sorted(TABLE6, key=lambda name: name != "hybrid-expert"):
             start = time.perf_counter()
             episodes = config.episodes if system in ("hybrid-expert", "rl") else config.other_episodes
             progress(f"Table 6: {system}, {episodes} episodes")
-            results["systems"][system] = _evaluate(config, weights, system, system, episodes)
+            reuse = (hybrid_expert,) if system in ("rl", "hybrid-astar") else ()
+            results["systems"][system] = _evaluate(config, weights, system, system, episodes, reuse=reuse)
             results["wall_clock_s"][f"systems/{system}"] = time.perf_counter() - start
+        results["systems"] = {system: results["systems"][system] for system in TABLE6}
     if "sweep" in config.parts:
         start = time.perf_counter()
         from monoavoid.system.report import plot_threshold_sweep
 
         sweep = {}
-        for threshold in config.sweep_thresholds:
+        evaluations = Path(config.out_dir) / "evaluations"
+        lower: list[str] = []  # thresholds already flown: a course they never alarmed on is this one's flight too
+        for threshold in sorted(config.sweep_thresholds):
             progress(f"threshold sweep: hybrid-expert at {threshold:g}, {config.sweep_episodes} episodes")
-            sweep[f"{threshold:g}"] = _evaluate(config, weights, f"sweep_hybrid-expert_{threshold:g}", "hybrid-expert",
-                                                config.sweep_episodes, threshold=threshold)
+            table6 = evaluations / "hybrid-expert.csv"  # Table 6's row, flown at 0.5 on the same seeds
+            sources = [*lower, *([str(table6)] if threshold >= 0.5 and table6.exists() else [])]
+            name = f"sweep_hybrid-expert_{threshold:g}"
+            sweep[f"{threshold:g}"] = _evaluate(config, weights, name, "hybrid-expert", config.sweep_episodes,
+                                                threshold=threshold, reuse=tuple(sources))
+            lower.append(str(evaluations / f"{name}.csv"))
         results["sweep"] = sweep
         plot_threshold_sweep(sweep, out / "threshold_sweep.png")
         results["wall_clock_s"]["sweep"] = time.perf_counter() - start

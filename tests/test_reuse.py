@@ -50,7 +50,10 @@ def test_a_hybrid_takes_the_episodes_another_contingency_never_flew(tmp_path):
     assert sorted(_rows(source, _settings(system="hybrid-astar"), {13})) == [13]  # only the seeds asked
 
 
-def test_the_same_evaluation_gives_every_row(tmp_path):
+def test_the_same_evaluation_gives_every_row(tmp_path, monkeypatch):
+    from monoavoid import weights_io
+
+    monkeypatch.setattr(weights_io, "git_revision", lambda: "test")  # the revision that flew the source
     source = _source(tmp_path, system="hybrid-expert")
     assert sorted(_rows(source, _settings(system="hybrid-expert"), SEEDS)) == [11, 12, 13]
     other_expert = _settings(system="hybrid-expert", expert="paper")  # a contingency apart: no hand-over rows only
@@ -176,3 +179,14 @@ def test_the_suite_refuses_a_reuse_that_names_no_system():
 
     with pytest.raises(ValueError, match="--reuse hybrid_expert: name a system's suite output"):
         SuiteConfig(system=SystemConfig(system="rl"), reuse=("hybrid_expert",))
+
+
+@pytest.mark.parametrize("here", ["other", "test-dirty", "unknown"])
+def test_hand_over_rows_need_the_same_code_not_only_the_same_settings(tmp_path, monkeypatch, here):
+    """A contingency's code is not a setting: flown by another (or an unknown, or a dirty) revision, the same
+    settings give only the episodes without a hand-over."""
+    from monoavoid import weights_io
+
+    monkeypatch.setattr(weights_io, "git_revision", lambda: here)
+    source = _source(tmp_path, system="hybrid-expert")  # flown by revision "test"
+    assert sorted(_rows(source, _settings(system="hybrid-expert"), SEEDS)) == [11, 13]

@@ -105,6 +105,17 @@ def check_reusable(target: dict, source: dict, source_csv: Path) -> None:
                          "system's flights; reuse an evaluation that differs only in the contingency")
 
 
+def same_code(revisions: list[str] | None) -> bool:
+    """The source's episodes were all flown by this checkout's clean revision. A contingency's code is not a
+    setting, so only then are its hand-over rows this evaluation's too (measured: a fix to the expert, flown
+    with `--reuse` of the same settings from before it, took every row and flew nothing). Unknown or dirty
+    revisions (a `git archive` snapshot, uncommitted edits) give the episodes without a hand-over only."""
+    from monoavoid.weights_io import git_revision
+
+    here = git_revision()
+    return here != "unknown" and not here.endswith("-dirty") and list(revisions or []) == [here]
+
+
 NO_HANDOVER = {"handback_alarms": "0", "releases": "0"}
 """What a row with no hand-over holds in the columns added after some CSVs were written."""
 
@@ -124,7 +135,7 @@ def reusable_rows(source_csv: str | Path, target: dict, seeds: set[int]) -> tupl
         raise ValueError(f"--reuse {path}: no {settings.name} beside it, so what flew its episodes is unknown")
     source = read_json(settings, "restore it or reuse another evaluation")
     check_reusable(target, source, path)
-    every_row = same_evaluation(target, source)
+    every_row = same_evaluation(target, source) and same_code(source.get("git_revisions"))
     rows = {seed: row for seed, row in read_rows(path, seeds).items() if every_row or row["activations"] == "0"}
     if target["system"]["depth"] == "estimated" and any(not row.get("depth_mae_m") for row in rows.values()):
         # Only the flown rows would carry it: the mean would describe the episodes that handed over.

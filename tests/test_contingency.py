@@ -349,6 +349,26 @@ def test_the_remembering_expert_never_sidesteps_into_an_obstacle_it_saw_beside_i
     assert remembering.square_memory.remembered == [] and ImprovedExpert().sides_beside(0.0) == set()
 
 
+def test_the_remembering_expert_breaks_a_deadlock_away_from_an_obstacle_beside_it():
+    """The deadlock's sidestep towards the middle obeys the same rule: with a car remembered beside the drone on
+    the middle side it goes the other way, with cars on both sides it passes forward (measured: on `dense` the
+    deadlock came beside the car being passed and the sidestep towards the middle flew into it)."""
+    from monoavoid.contingency.expert import DEADLOCK_ACTIVATIONS, Phase
+
+    clear = obs_for(depth_map(), y=-0.8)
+    left_car = Square(np.array([[-2.0, -0.2], [1.0, -0.2], [1.0, 1.6], [-2.0, 1.6]]))  # beside, towards the middle
+    right_car = Square(np.array([[-2.0, -3.0], [1.0, -3.0], [1.0, -1.4], [-2.0, -1.4]]))
+    for remembered, side, phase in (([], 1, Phase.SIDESTEP), ([left_car], -1, Phase.SIDESTEP),
+                                    ([left_car, right_car], 0, Phase.PASSING)):
+        expert = ImprovedExpert(memory=True)
+        expert.square_memory.remembered = [(0.0, square) for square in remembered]
+        expert.short_activations = DEADLOCK_ACTIVATIONS
+        assert _decided_side(expert, clear) == (side, phase), remembered
+    forgetful = ImprovedExpert()  # `--expert improved` (no memory) flies as before
+    forgetful.short_activations = DEADLOCK_ACTIVATIONS
+    assert _decided_side(forgetful, clear) == (1, Phase.SIDESTEP)
+
+
 def test_the_remembering_expert_dead_reckons_what_it_saw():
     """Frames that show a car ahead are remembered (every 3rd step) and slide back as the drone flies on."""
     expert = ImprovedExpert(memory=True)

@@ -351,15 +351,16 @@ def test_the_remembering_expert_never_sidesteps_into_an_obstacle_it_saw_beside_i
 
 def test_the_remembering_expert_breaks_a_deadlock_away_from_an_obstacle_beside_it():
     """The deadlock's sidestep towards the middle obeys the same rule: with a car remembered beside the drone on
-    the middle side it goes the other way, with cars on both sides it passes forward (measured: on `dense` the
-    deadlock came beside the car being passed and the sidestep towards the middle flew into it)."""
+    the middle side it goes the other way (measured: on `dense` the deadlock came beside the car being passed and
+    the sidestep towards the middle flew into it); with cars on both sides it still sidesteps towards the middle
+    (passing forward there ended at once, and the turn-taking went on to the timeout)."""
     from monoavoid.contingency.expert import DEADLOCK_ACTIVATIONS, Phase
 
     clear = obs_for(depth_map(), y=-0.8)
     left_car = Square(np.array([[-2.0, -0.2], [1.0, -0.2], [1.0, 1.6], [-2.0, 1.6]]))  # beside, towards the middle
     right_car = Square(np.array([[-2.0, -3.0], [1.0, -3.0], [1.0, -1.4], [-2.0, -1.4]]))
     for remembered, side, phase in (([], 1, Phase.SIDESTEP), ([left_car], -1, Phase.SIDESTEP),
-                                    ([left_car, right_car], 0, Phase.PASSING)):
+                                    ([left_car, right_car], 1, Phase.SIDESTEP)):
         expert = ImprovedExpert(memory=True)
         expert.square_memory.remembered = [(0.0, square) for square in remembered]
         expert.short_activations = DEADLOCK_ACTIVATIONS

@@ -261,18 +261,14 @@ class ImprovedExpert(PaperExpert):
         if self.short_activations >= DEADLOCK_ACTIVATIONS:
             # Deadlock: sidestep towards the middle of the track (away from the nearer boundary, where the
             # drone has room) until the corridor is clear, then pass. Not into a remembered obstacle beside the
-            # drone: this branch once skipped the check below, and in a dense street the deadlock came beside
-            # the car being passed, on its middle side, and the sidestep flew into it (`sides_beside`).
+            # drone when the other side has none: this branch once skipped that check, and in a dense street
+            # the deadlock came beside the car being passed, on its middle side, and the sidestep flew into it
+            # (`sides_beside`). With obstacles beside on both sides it still sidesteps: passing forward there
+            # ends at once in front of the next car, and the turn-taking starts again (measured: timeouts).
             self.short_activations = 0
             middle = 1 if y <= 0 else -1
             blocked = self.sides_beside(y)
-            if middle not in blocked:
-                self.side = middle
-            elif -middle not in blocked:
-                self.side = -middle
-            else:
-                self._pass_forward(depth, y)
-                return
+            self.side = -middle if middle in blocked and -middle not in blocked else middle
             self.phase = Phase.SIDESTEP
             return
         side = nearest_free_side(depth, y, self.geometry, self.corridor_half_width_m, self.target_abs_y)

@@ -190,3 +190,14 @@ def test_hand_over_rows_need_the_same_code_not_only_the_same_settings(tmp_path, 
     monkeypatch.setattr(weights_io, "git_revision", lambda: here)
     source = _source(tmp_path, system="hybrid-expert")  # flown by revision "test"
     assert sorted(_rows(source, _settings(system="hybrid-expert"), SEEDS)) == [11, 13]
+
+
+def test_a_snapshot_without_git_declares_its_revision(tmp_path, monkeypatch):
+    """A `git archive` tree has no .git: MONOAVOID_GIT_REVISION names its commit in every settings file, and a
+    source flown by that same declared revision gives its hand-over rows too."""
+    from monoavoid.weights_io import git_revision
+
+    monkeypatch.setenv("MONOAVOID_GIT_REVISION", "test")
+    assert git_revision() == "test"
+    source = _source(tmp_path, system="hybrid-expert")  # flown by revision "test"
+    assert sorted(_rows(source, _settings(system="hybrid-expert"), SEEDS)) == [11, 12, 13]

@@ -163,6 +163,11 @@ def restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch
 
 
 def git_revision() -> str:
+    """This checkout's short git revision ("-dirty" with uncommitted edits), or "unknown". A tree without `.git`
+    (a `git archive` of a commit, to pin long runs to it) names its commit in `MONOAVOID_GIT_REVISION`."""
+    declared = os.environ.get("MONOAVOID_GIT_REVISION", "").strip()
+    if declared:
+        return declared
     try:
         root = Path(__file__).resolve().parents[2]
         out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,

@@ -100,3 +100,25 @@ def test_reproduce_flies_hybrid_expert_first_and_each_threshold_reuses_what_was_
                      ("hybrid-expert", 0.5, ["sweep_hybrid-expert_0.3.csv", "hybrid-expert.csv"]),
                      ("hybrid-expert", 0.7, ["sweep_hybrid-expert_0.3.csv", "sweep_hybrid-expert_0.5.csv",
                                              "hybrid-expert.csv"])]
+
+
+def test_reproduce_flies_everything_when_a_reused_source_is_refused(tmp_path, monkeypatch):
+    """An older run's CSV in the folder, flown otherwise, is refused by --reuse: reproduce says so and flies."""
+    from monoavoid.system import reproduce
+
+    calls = []
+
+    def fake_evaluate(config, json_path):
+        calls.append(config.reuse)
+        if config.reuse:
+            raise ValueError(f"--reuse {config.reuse[0]} was flown with another depth weights")
+        return {"episodes": config.episodes}
+
+    (tmp_path / "evaluations").mkdir()
+    (tmp_path / "evaluations" / "hybrid-expert.csv").write_text("seed\n")
+    monkeypatch.setattr(reproduce, "evaluate", fake_evaluate)
+    config = ReproduceConfig(out_dir=str(tmp_path))
+    summary = reproduce._evaluate(config, reproduce.shipped_weights(), "hybrid-astar", "hybrid-astar", 1,
+                                  reuse=(str(tmp_path / "evaluations" / "hybrid-expert.csv"), str(tmp_path / "no.csv")))
+    assert summary == {"episodes": 1}
+    assert calls == [(str(tmp_path / "evaluations" / "hybrid-expert.csv"),), ()]  # a missing CSV is not offered

@@ -195,9 +195,13 @@ def test_hand_over_rows_need_the_same_code_not_only_the_same_settings(tmp_path, 
 def test_a_snapshot_without_git_declares_its_revision(tmp_path, monkeypatch):
     """A `git archive` tree has no .git: MONOAVOID_GIT_REVISION names its commit in every settings file, and a
     source flown by that same declared revision gives its hand-over rows too."""
+    from monoavoid import weights_io
     from monoavoid.weights_io import git_revision
 
     monkeypatch.setenv("MONOAVOID_GIT_REVISION", "test")
+    monkeypatch.setattr(weights_io, "_git_revision", lambda: "abc1234")
+    assert git_revision() == "abc1234"  # a checkout git can read keeps its own revision
+    monkeypatch.setattr(weights_io, "_git_revision", lambda: "unknown")  # the snapshot: no .git
     assert git_revision() == "test"
     source = _source(tmp_path, system="hybrid-expert")  # flown by revision "test"
     assert sorted(_rows(source, _settings(system="hybrid-expert"), SEEDS)) == [11, 12, 13]

@@ -163,11 +163,19 @@ def restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch
 
 
 def git_revision() -> str:
-    """This checkout's short git revision ("-dirty" with uncommitted edits), or "unknown". A tree without `.git`
-    (a `git archive` of a commit, to pin long runs to it) names its commit in `MONOAVOID_GIT_REVISION`."""
+    """This checkout's short git revision ("-dirty" with uncommitted edits); where git cannot say (a tree
+    without `.git`: a `git archive` of a commit, to pin long runs to it) the commit named in
+    `MONOAVOID_GIT_REVISION`, else "unknown". A real checkout's own answer always wins over the variable."""
+    found = _git_revision()
     declared = os.environ.get("MONOAVOID_GIT_REVISION", "").strip()
-    if declared:
-        return declared
+    if found != "unknown" or not declared:
+        if declared and declared != found:
+            log.warning("MONOAVOID_GIT_REVISION=%s ignored: this checkout is at %s", declared, found)
+        return found
+    return declared
+
+
+def _git_revision() -> str:
     try:
         root = Path(__file__).resolve().parents[2]
         out = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,

@@ -13,7 +13,7 @@ import os
 import platform
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -161,8 +161,16 @@ def _evaluate(config: ReproduceConfig, weights: dict[str, str], name: str, syste
         summary = json.loads(json_path.read_text())
         if summary["episodes"] == episodes:
             return summary
-    return evaluate(EvaluateConfig(system=system_config, episodes=episodes, seed=config.seed, workers=config.workers,
-                                   csv_path=str(out / f"{name}.csv"), reuse=reuse), json_path)
+    evaluation = EvaluateConfig(system=system_config, episodes=episodes, seed=config.seed, workers=config.workers,
+                                csv_path=str(out / f"{name}.csv"), reuse=tuple(r for r in reuse if Path(r).exists()))
+    try:
+        return evaluate(evaluation, json_path)
+    except ValueError as error:
+        if not evaluation.reuse or "--reuse" not in str(error):
+            raise
+        # A source flown otherwise (an older run's CSV in out_dir, other weights): fly everything instead.
+        log.warning("%s: %s; flying every episode", name, error)
+        return evaluate(replace(evaluation, reuse=()), json_path)
 
 
 def machine_description() -> dict:
@@ -257,8 +265,8 @@ def reproduce(config: ReproduceConfig, progress: Callable[[str], None] = print) 
     if "systems" in config.parts:
         results["systems"] = {}
         hybrid_expert = str(Path(config.out_dir) / "evaluations" / "hybrid-expert.csv")
-        # hybrid-expert first: the courses it never handed over on are rl's and hybrid-astar's flights too
-        # (`system.reuse`), so those two fly only the others.
+        # hybrid-expert first: the courses it never handed over on are hybrid-astar's flights too (`system.reuse`),
+        # so it flies only the others; rl's too, where Table 3 (which writes the same rl row) has not flown it.
         for system in sorted(TABLE6, key=lambda name: name != "hybrid-expert"):
             start = time.perf_counter()
             episodes = config.episodes if system in ("hybrid-expert", "rl") else config.other_episodes

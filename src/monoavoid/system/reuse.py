@@ -17,7 +17,8 @@ Which rows may be taken (`reusable_rows`), from a source evaluation S into this 
 A source that flew at a lower threshold also qualifies: where it never reached its threshold, it never reached a
 higher one (a threshold sweep flies the lowest first; each higher one flies only the episodes that alarmed).
 Only rows with no hand-over are taken, the others are flown; all rows are taken when every setting the target
-reads is the source's (the same evaluation written elsewhere, e.g. by `train-safety`'s validation).
+reads is the source's and this same clean git revision flew them (the same evaluation written elsewhere, e.g. by
+`train-safety`'s validation; a contingency's code is not a setting, `same_code`).
 """
 
 from __future__ import annotations
@@ -122,8 +123,8 @@ NO_HANDOVER = {"handback_alarms": "0", "releases": "0"}
 
 def reusable_rows(source_csv: str | Path, target: dict, seeds: set[int]) -> tuple[dict[int, dict], list[str]]:
     """The rows of `source_csv` for `seeds` that are this evaluation's flights (those in which nothing handed
-    over; all of them from the same evaluation), each marked with `reused_from` (the CSV that flew it, kept
-    through a chain of reuses), and the code revisions that flew them. ValueError if the source is missing, was
+    over; all of them from the same evaluation flown by this revision), each marked with `reused_from` (the CSV
+    that flew it, kept through a chain of reuses), and the code revisions that flew them. ValueError if the source is missing, was
     flown otherwise (`check_reusable`), or lacks the depth CNN's error that this evaluation's rows carry."""
     from monoavoid.system.evaluation import read_rows
 

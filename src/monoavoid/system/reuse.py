@@ -124,8 +124,9 @@ NO_HANDOVER = {"handback_alarms": "0", "releases": "0"}
 def reusable_rows(source_csv: str | Path, target: dict, seeds: set[int]) -> tuple[dict[int, dict], list[str]]:
     """The rows of `source_csv` for `seeds` that are this evaluation's flights (those in which nothing handed
     over; all of them from the same evaluation flown by this revision), each marked with `reused_from` (the CSV
-    that flew it, kept through a chain of reuses), and the code revisions that flew them. ValueError if the source is missing, was
-    flown otherwise (`check_reusable`), or lacks the depth CNN's error that this evaluation's rows carry."""
+    that flew it, kept through a chain of reuses), and the code revisions that flew them. ValueError if the
+    source is missing, was flown otherwise (`check_reusable`), or lacks the depth CNN's error that this
+    evaluation's rows carry."""
     from monoavoid.system.evaluation import read_rows
 
     path = Path(source_csv)

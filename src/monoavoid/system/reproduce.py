@@ -145,8 +145,12 @@ def _cached(path: Path, make: Callable[[], dict]) -> dict:
     return result
 
 
+TABLE6_THRESHOLD = 0.5
+"""The paper's threshold, at which Table 6's hybrids fly (and from which the sweep's higher thresholds reuse)."""
+
+
 def _evaluate(config: ReproduceConfig, weights: dict[str, str], name: str, system: str, episodes: int,
-              depth: str = "estimated", policy: str = "policy", threshold: float = 0.5,
+              depth: str = "estimated", policy: str = "policy", threshold: float = TABLE6_THRESHOLD,
               reuse: tuple[str, ...] = ()) -> dict:
     out = Path(config.out_dir) / "evaluations"
     collision = weights["collision_straight" if system == "expert-only" else "collision_rl"]
@@ -262,9 +266,9 @@ def reproduce(config: ReproduceConfig, progress: Callable[[str], None] = print) 
             collision_figure(results["collision"][column], out / f"{predictor}.png",
                              f"{predictor}, {pilot} pilot, fresh seeds")
         results["wall_clock_s"]["collision"] = time.perf_counter() - start
+    hybrid_expert = str(out / "evaluations" / "hybrid-expert.csv")  # Table 6's row; a missing one is not offered
     if "systems" in config.parts:
         results["systems"] = {}
-        hybrid_expert = str(Path(config.out_dir) / "evaluations" / "hybrid-expert.csv")
         # hybrid-expert first: the courses it never handed over on are hybrid-astar's flights too (`system.reuse`),
         # so it flies only the others; rl's too, where Table 3 (which writes the same rl row) has not flown it.
         for system in sorted(TABLE6, key=lambda name: name != "hybrid-expert"):
@@ -280,16 +284,14 @@ def reproduce(config: ReproduceConfig, progress: Callable[[str], None] = print) 
         from monoavoid.system.report import plot_threshold_sweep
 
         sweep = {}
-        evaluations = Path(config.out_dir) / "evaluations"
         lower: list[str] = []  # thresholds already flown: a course they never alarmed on is this one's flight too
         for threshold in sorted(config.sweep_thresholds):
             progress(f"threshold sweep: hybrid-expert at {threshold:g}, {config.sweep_episodes} episodes")
-            table6 = evaluations / "hybrid-expert.csv"  # Table 6's row, flown at 0.5 on the same seeds
-            sources = [*lower, *([str(table6)] if threshold >= 0.5 and table6.exists() else [])]
+            sources = [*lower, *([hybrid_expert] if threshold >= TABLE6_THRESHOLD else [])]
             name = f"sweep_hybrid-expert_{threshold:g}"
             sweep[f"{threshold:g}"] = _evaluate(config, weights, name, "hybrid-expert", config.sweep_episodes,
                                                 threshold=threshold, reuse=tuple(sources))
-            lower.append(str(evaluations / f"{name}.csv"))
+            lower.append(str(out / "evaluations" / f"{name}.csv"))
         results["sweep"] = sweep
         plot_threshold_sweep(sweep, out / "threshold_sweep.png")
         results["wall_clock_s"]["sweep"] = time.perf_counter() - start

@@ -381,3 +381,82 @@ def test_the_remembering_expert_dead_reckons_what_it_saw():
     for _ in range(12):  # 12 steps at 3 m/s: 3.6 m on, so the car's face (4 m ahead) is now beside the drone
         expert.observe(clear)
     assert expert.sides_beside(0.0) == {1}
+
+
+# ----------------------------------------------------------------------------------------- changes being measured
+def test_expert_specs_name_a_variant_and_its_changes():
+    from monoavoid.contingency.expert import make_expert, parse_expert
+    from monoavoid.system.systems import SystemConfig
+
+    assert parse_expert("remembering") == ("remembering", ())
+    assert parse_expert("improved+replan+own-lane") == ("improved", ("replan", "own-lane"))
+    expert = make_expert("remembering+turn-check+replan")
+    assert expert.memory and expert.turn_check and expert.replan and not expert.own_lane
+    plain = make_expert("remembering")
+    assert plain.memory and not (plain.turn_check or plain.own_lane or plain.replan)
+    for spec, named in (("remembering+wobble", "wobble"), ("paper+replan", "Algorithm 1"), ("smart", "smart"),
+                        ("improved+replan+replan", "twice")):
+        with pytest.raises(ValueError, match=named):
+            parse_expert(spec)
+    with pytest.raises(ValueError, match="wobble"):
+        SystemConfig(expert="remembering+wobble")
+
+
+def test_turn_check_never_turns_round_across_what_lies_beside():
+    """A sidestep right meets the boundary with the corridor still blocked: the expert turns round and crosses
+    the track, unless (turn-check) a car lies beside the drone on the left, remembered or in view."""
+    from monoavoid.contingency.expert import Phase
+
+    blocked = obs_for(depth_map(range(6, 10), distance=5.0), y=-4.6)
+    left_car = Square(np.array([[-1.5, -3.5], [1.5, -3.5], [1.5, -1.7], [-1.5, -1.7]]))
+    near_left = depth_map(range(6, 10), distance=5.0)
+    near_left[3:6, 0] = 1.5  # the leftmost column: a car 1.5 m away, still in view
+    for turn_check, remembered, depth, turns in ((False, [left_car], blocked["depth"], True),
+                                                 (True, [left_car], blocked["depth"], False),
+                                                 (True, [], blocked["depth"], True),
+                                                 (True, [], near_left, False)):
+        expert = ImprovedExpert(memory=True, turn_check=turn_check)
+        expert.start(blocked)
+        expert.square_memory.remembered = [(0.0, square) for square in remembered]
+        expert.side, expert.phase = -1, Phase.SIDESTEP
+        done = expert._sidestep_done(obs_for(depth, y=-4.6))
+        assert (expert.side == 1 and not done) if turns else (expert.side == -1 and done), (turn_check, remembered)
+
+
+def test_own_lane_reads_the_drone_where_it_is_not_where_the_grid_ends():
+    """A drone in the edge lane (y = 4.8 m, the grid stops at 4.5 m) with a car ahead whose span ends at
+    4.65 m: its own corridor is clear, but the grid's edge point is not."""
+    from monoavoid.contingency.expert import nearest_free_side
+
+    y = 4.8
+    cols = [c for c in range(16) if GEOMETRY.tan_edges[c] * 6 > -1.8 and GEOMETRY.tan_edges[c + 1] * 6 < -0.8]
+    depth = depth_map(cols)
+    assert nearest_free_side(depth, y, GEOMETRY, 0.65, 4.5) != 0
+    assert nearest_free_side(depth, y, GEOMETRY, 0.65, 4.5, own_lane=True) == 0
+    assert nearest_free_side(depth, 0.0, GEOMETRY, 0.65, 4.5, own_lane=True) == nearest_free_side(
+        depth, 0.0, GEOMETRY, 0.65, 4.5)  # inside the grid the two agree
+
+
+def test_replan_stops_the_pass_in_front_of_the_next_obstacle_and_chooses_again():
+    from monoavoid.contingency.expert import MAX_REPLANS, Phase
+
+    clear = depth_map([])
+    next_car = depth_map(range(6, 10), distance=3.0)  # across the line, 3 m ahead
+    for replan in (False, True):
+        expert = ImprovedExpert(replan=replan)
+        expert.start(obs_for(clear))
+        expert.act(obs_for(clear))
+        assert expert.phase is Phase.PASSING  # a false alarm: on along its line
+        expert.act(obs_for(next_car, vx=2.5))
+        if not replan:  # 3 m is beyond the pass's 2 m stop: it flies on, then hands back at 1.5 m
+            assert expert.phase is Phase.PASSING
+            expert.act(obs_for(depth_map(range(6, 10), distance=1.5), vx=2.5))
+            assert expert.finished
+            continue
+        assert expert.phase is Phase.STOPPING and expert.replans == 1
+        expert.act(obs_for(next_car, vx=0.0))  # stopped: a side is chosen again
+        assert expert.phase is Phase.SIDESTEP and expert.side != 0
+    expert.replans = MAX_REPLANS  # the last allowed: a pass that meets an obstacle ends as before
+    expert.phase = Phase.PASSING
+    expert.act(obs_for(depth_map(range(6, 10), distance=1.5), vx=2.5))
+    assert expert.finished

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import monoavoid  # sets MUJOCO_GL before anything imports mujoco
+from monoavoid.contingency.expert import parse_expert
 from monoavoid.system.systems import ASTARS, DEPTHS, EXPERTS, SYSTEMS, TRIGGERS
 
 
@@ -426,12 +427,22 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
                                                     "trained beside the nominal pilot, named by its sidecar)")
 
 
+def _expert_spec(spec: str) -> str:
+    try:
+        parse_expert(spec)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return spec
+
+
 def _add_hybrid_flags(parser: argparse.ArgumentParser) -> None:
     """How a hybrid flies (`systems.HYBRID_OPTIONS`): for the systems, and for the safety layer's data and rounds,
     which must fly the hybrid they guard."""
-    parser.add_argument("--expert", choices=list(EXPERTS), default="remembering",
+    parser.add_argument("--expert", type=_expert_spec, default="remembering", metavar="{" + ",".join(EXPERTS) + "}",
                         help="contingency expert: Algorithm 1 as written (paper), corridor-clearing (improved), or "
-                             "that and never sidestepping into an obstacle it saw earlier beside it (remembering)")
+                             "that and never sidestepping into an obstacle it saw earlier beside it (remembering); "
+                             "the last two take changes being measured after '+' (e.g. remembering+replan; "
+                             "docs/contingency.md)")
     parser.add_argument("--astar", choices=list(ASTARS), default="paper",
                         help="A* contingency: Procedures A-D on the current frame (paper) or with the squares of "
                              "earlier frames kept by dead reckoning (improved)")

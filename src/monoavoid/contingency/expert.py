@@ -68,12 +68,14 @@ class PaperExpert:
         self.phase = Phase.DONE
         self.side = 0
         self.steps = 0
+        self.stop_steps = 0  # steps of the current stop (an activation that chooses again stops again)
 
     def reset(self) -> None:
         """A new episode: no manoeuvre in progress (an episode can end mid-manoeuvre)."""
         self.phase = Phase.DONE
         self.side = 0
         self.steps = 0
+        self.stop_steps = 0
 
     @property
     def finished(self) -> bool:
@@ -85,6 +87,7 @@ class PaperExpert:
         self.phase = Phase.STOPPING
         self.side = 0
         self.steps = 0
+        self.stop_steps = 0
 
     def _decide(self, obs: dict[str, np.ndarray]) -> None:
         self.side = choose_side(obs[self.depth_key], float(obs["kinematics"][0]))
@@ -100,7 +103,8 @@ class PaperExpert:
         yaw = float(obs["kinematics"][9])
         y = float(obs["kinematics"][0])
         if self.phase is Phase.STOPPING:
-            if speed(obs) > STOPPED_MPS and self.steps < MAX_STOP_STEPS:
+            self.stop_steps += 1
+            if speed(obs) > STOPPED_MPS and self.stop_steps < MAX_STOP_STEPS:
                 return hold_still()
             self._decide(obs)
         if self.phase is Phase.SIDESTEP and self._sidestep_done(obs):
@@ -120,32 +124,40 @@ class PaperExpert:
 
 
 def nearest_free_side(depth: np.ndarray, y_m: float, geometry: CameraGeometry, half_width_m: float,
-                      track_limit_m: float, range_m: float = OBSTACLE_RANGE_M, beside_m: float = 2.5) -> int:
+                      track_limit_m: float, range_m: float = OBSTACLE_RANGE_M, beside_m: float = 2.5,
+                      own_lane: bool = False) -> int:
     """+1 (left) or -1 (right): the side with the shorter sideways move to a lateral position whose corridor
     misses every middle-row cell nearer than `range_m`; 0 when the drone's own corridor is already free.
 
     Each near cell blocks the lateral span it covers at its depth, grown by the corridor half width. A move may
-    not cross a span from a cell nearer than `beside_m` (an obstacle beside the drone, not ahead of it)."""
+    not cross a span from a cell nearer than `beside_m` (an obstacle beside the drone, not ahead of it).
+    `own_lane`: ask whether the drone's own lateral position is blocked, not the nearest point of the search
+    grid, which stops 0.5 m inside the track edge (a drone in the edge lane was read as where the grid ends)."""
     d = middle_row_depth(depth)
     near = d < range_m
     grid = np.arange(-track_limit_m, track_limit_m + 1e-9, 0.05)
     blocked = np.zeros(grid.shape, bool)
     wall = np.zeros(grid.shape, bool)
+    own_blocked = own_wall = False
     for i in np.flatnonzero(near):
         lo = y_m + d[i] * geometry.tan_edges[i + 1] - half_width_m
         hi = y_m + d[i] * geometry.tan_edges[i] + half_width_m
         inside = (grid > lo) & (grid < hi)
         blocked |= inside
+        own_blocked |= lo < y_m < hi
         if d[i] < beside_m:
             wall |= inside
+            own_wall |= lo < y_m < hi
     here = int(np.clip(np.searchsorted(grid, y_m), 0, len(grid) - 1))
-    if not blocked[here]:
+    if not own_lane:
+        own_blocked, own_wall = bool(blocked[here]), bool(wall[here])
+    if not own_blocked:
         return 0
     # An obstacle beside the drone whose span covers the drone itself (the drone is at its corner): never move
     # towards the side it lies on; that side is where it is (measured: the RL pilot in the 0.8 m lane between a
     # parked car and the boundary, an alarm at the car's rear corner, and a sidestep into the car).
     toward_wall = 0
-    if wall[here]:
+    if own_wall:
         beside = np.flatnonzero(near & (d < beside_m))
         centre = np.mean([y_m + d[i] * 0.5 * (geometry.tan_edges[i] + geometry.tan_edges[i + 1]) for i in beside])
         toward_wall = 1 if centre > y_m else -1
@@ -155,7 +167,7 @@ def nearest_free_side(depth: np.ndarray, y_m: float, geometry: CameraGeometry, h
             continue
         j = here
         while 0 <= j < len(grid) and blocked[j]:
-            if wall[j] and not wall[here]:
+            if wall[j] and not own_wall:
                 break
             j += step
         if 0 <= j < len(grid) and not blocked[j]:
@@ -177,10 +189,21 @@ def _obstacle_beside(depth: np.ndarray, y_m: float, geometry: CameraGeometry, ha
     return False
 
 
+def _sides_near(depth: np.ndarray, y_m: float, geometry: CameraGeometry, beside_m: float = 2.5) -> set[int]:
+    """The sides (+1 left, -1 right) on which this frame shows a middle-row cell nearer than `beside_m`."""
+    d = middle_row_depth(depth)
+    return {1 if geometry.tan_centres[i] > 0 else -1 for i in np.flatnonzero(d < beside_m)}
+
+
 BESIDE_BEHIND_M = 2.5  # a remembered square this far behind the drone's nose may still be beside it (a car ~4.5 m)
 BESIDE_AHEAD_M = 2.0  # ... or this far ahead: at 45 deg half FOV, a car 2 m to the side is out of view this close
 SHORT_ACTIVATION_STEPS = 3
 DEADLOCK_ACTIVATIONS = 3
+REPLAN_RANGE_M = 3.5  # `replan`: an obstacle this near in the pass's corridor stops it (2.5 m/s needs ~1.5 m)
+MAX_REPLANS = 2  # ... and a side is chosen again at most this often in one activation
+CHANGES = ("turn-check", "own-lane", "replan")
+"""Modifiers of the improved expert, off by default, each measured by the rule in docs/contingency.md:
+`--expert remembering+replan`."""
 
 
 class ImprovedExpert(PaperExpert):
@@ -194,9 +217,19 @@ class ImprovedExpert(PaperExpert):
 
     def __init__(self, config: EnvConfig | None = None, depth_key: str = "depth", corridor_half_width_m: float = 0.65,
                  clear_margin_m: float = 0.35, pass_distance_m: float = 6.0, pass_on_false_alarm: bool = True,
-                 memory: bool = False, **kwargs) -> None:
+                 memory: bool = False, turn_check: bool = False, own_lane: bool = False, replan: bool = False,
+                 **kwargs) -> None:
         super().__init__(config, depth_key, **kwargs)
         self.memory = memory
+        self.turn_check = turn_check
+        """At the boundary, turn round only if nothing lies beside the drone on the other side (remembered, or
+        nearer than 2.5 m in this frame); else pass forward on the line reached."""
+        self.own_lane = own_lane
+        """The free-side search asks about the drone's own lateral position (`nearest_free_side`)."""
+        self.replan = replan
+        """An obstacle in the pass's corridor within REPLAN_RANGE_M stops the pass and a side is chosen again
+        (up to MAX_REPLANS times), instead of handing the drone back in front of it."""
+        self.replans = 0
         """Remember what earlier frames showed (`SquareMemory`, as the improved A*), and never sidestep towards
         a remembered obstacle beside the drone: on a street of cars on both sides, the car being passed has left
         the camera's 90 deg view when the alarm comes (measured on `clutter`: docs/courses.md)."""
@@ -251,6 +284,7 @@ class ImprovedExpert(PaperExpert):
             self.short_activations = self.short_activations + 1 if self.steps <= SHORT_ACTIVATION_STEPS else 0
         super().start(obs)
         self.turned = False
+        self.replans = 0
         self.clear_at_y = 0.0
         self.passed_m = 0.0
         self.obstacle_ahead_m = 0.0
@@ -271,7 +305,8 @@ class ImprovedExpert(PaperExpert):
             self.side = -middle if middle in blocked and -middle not in blocked else middle
             self.phase = Phase.SIDESTEP
             return
-        side = nearest_free_side(depth, y, self.geometry, self.corridor_half_width_m, self.target_abs_y)
+        side = nearest_free_side(depth, y, self.geometry, self.corridor_half_width_m, self.target_abs_y,
+                                 own_lane=self.own_lane)
         clear = side == 0 and not corridor_blocked(depth, self.geometry, self.corridor_half_width_m, OBSTACLE_RANGE_M)
         if clear and not self.pass_on_false_alarm:
             self.side = 0
@@ -309,11 +344,12 @@ class ImprovedExpert(PaperExpert):
         if not corridor_blocked(depth, self.geometry, self.corridor_half_width_m, OBSTACLE_RANGE_M):
             return True
         if self.side * y >= self.target_abs_y:
-            if not self.turned:  # the boundary came first: try the other side once
-                self.turned = True
-                self.side = -self.side
-            else:
+            if self.turned:
                 return True
+            self.turned = True  # the boundary came first: try the other side once
+            if self.turn_check and -self.side in self.sides_beside(y) | _sides_near(depth, y, self.geometry):
+                return True  # not across what lies beside the drone: pass forward on this line
+            self.side = -self.side
         return False
 
     def _after_sidestep(self, obs: dict[str, np.ndarray]) -> None:
@@ -334,6 +370,17 @@ class ImprovedExpert(PaperExpert):
             else:
                 return fly_world(0.0, float(np.clip(2.5 * (target - y), -1.5, 1.5)), yaw, yaw_rate=-yaw)
         if self.phase is Phase.PASSING:
+            if self.replan and self.replans < MAX_REPLANS and corridor_blocked(
+                obs[self.depth_key], self.geometry, self.corridor_half_width_m, REPLAN_RANGE_M
+            ):
+                # The next obstacle across the line: stop and choose again, rather than hand the drone back,
+                # at speed, to the pilot the predictor has just overruled.
+                self.replans += 1
+                self.turned = False
+                self.passed_m = 0.0
+                self.stop_steps = 0
+                self.phase = Phase.STOPPING
+                return hold_still()
             # Forward past the obstacle's far end: its face was obstacle_ahead_m away and a car is <= 5 m long.
             self.passed_m += float(obs["kinematics"][1]) * self.config.control_dt_s
             if self.passed_m >= min(self.obstacle_ahead_m + self.pass_distance_m, 16.0) or corridor_blocked(
@@ -348,11 +395,29 @@ class ImprovedExpert(PaperExpert):
         return hold_still()
 
 
-def make_expert(variant: str, config: EnvConfig | None = None, depth_key: str = "depth") -> PaperExpert:
+VARIANTS = ("paper", "improved", "remembering")
+
+
+def parse_expert(spec: str) -> tuple[str, tuple[str, ...]]:
+    """`"remembering+replan"` -> ("remembering", ("replan",)): a variant and its CHANGES, checked."""
+    variant, *changes = spec.split("+")
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown expert {variant!r}; choose one of {', '.join(VARIANTS)}, optionally followed by "
+                         f"+CHANGE ({', '.join(CHANGES)}), e.g. 'remembering+replan'")
+    for change in changes:
+        if change not in CHANGES:
+            raise ValueError(f"unknown expert change {change!r} in {spec!r}; choose from {', '.join(CHANGES)}")
+        if variant == "paper":
+            raise ValueError(f"expert {spec!r}: the changes modify the improved expert, not Algorithm 1 ('paper')")
+    if len(set(changes)) != len(changes):
+        raise ValueError(f"expert {spec!r} names a change twice")
+    return variant, tuple(changes)
+
+
+def make_expert(spec: str, config: EnvConfig | None = None, depth_key: str = "depth") -> PaperExpert:
+    """An expert from its spec (`parse_expert`): paper, improved or remembering, with changes after `+`."""
+    variant, changes = parse_expert(spec)
     if variant == "paper":
         return PaperExpert(config, depth_key)
-    if variant == "improved":
-        return ImprovedExpert(config, depth_key)
-    if variant == "remembering":
-        return ImprovedExpert(config, depth_key, memory=True)
-    raise ValueError(f"unknown expert {variant!r}; choose 'paper', 'improved' or 'remembering'")
+    flags = {change.replace("-", "_"): True for change in changes}
+    return ImprovedExpert(config, depth_key, memory=variant == "remembering", **flags)

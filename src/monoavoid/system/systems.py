@@ -12,7 +12,7 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from monoavoid.contingency.astar import AStarPlanner
-from monoavoid.contingency.expert import make_expert
+from monoavoid.contingency.expert import VARIANTS, make_expert, parse_expert
 from monoavoid.contingency.trigger import CorridorTrigger
 from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_POLICY, default_predictor, weights_path
 from monoavoid.sim.config import EnvConfig
@@ -32,7 +32,7 @@ guarded by the predictor, with the expert or A* as contingency; rl: the Rainbow 
 hybrid-astar: the Rainbow policy guarded by the predictor (the paper's systems)."""
 TRIGGERS = ("learned", "corridor")
 DEPTHS = ("estimated", "true")
-EXPERTS = ("paper", "improved", "remembering")
+EXPERTS = VARIANTS  # each takes +changes being measured (contingency.expert.CHANGES)
 ASTARS = ("paper", "improved")
 
 
@@ -94,8 +94,7 @@ class SystemConfig:
             raise ValueError(f"unknown system {self.system!r}; choose one of {', '.join(SYSTEMS)}")
         if self.depth not in DEPTHS:
             raise ValueError(f"depth must be 'estimated' or 'true', got {self.depth!r}")
-        if self.expert not in EXPERTS:
-            raise ValueError(f"expert must be one of {', '.join(EXPERTS)}, got {self.expert!r}")
+        parse_expert(self.expert)  # a variant of EXPERTS with optional +changes; names what is wrong
         if self.astar not in ASTARS:
             raise ValueError(f"astar must be 'paper' or 'improved', got {self.astar!r}")
         if self.trigger not in TRIGGERS:

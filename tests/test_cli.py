@@ -85,6 +85,14 @@ def test_evaluate_rejects_unknown_system(capsys):
     assert "invalid choice: 'teleport'" in err and "hybrid-expert" in err  # names the choices
 
 
+def test_evaluate_rejects_an_unknown_expert_change(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["evaluate", "--system", "hybrid-expert", "--expert", "remembering+wobble", "--episodes", "1"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "'wobble'" in err and "replan" in err  # names what is wrong and what is allowed
+
+
 @pytest.mark.slow
 def test_workers_of_a_killed_evaluation_stop(tmp_path):
     import os

@@ -385,11 +385,12 @@ def test_the_remembering_expert_dead_reckons_what_it_saw():
 
 # ----------------------------------------------------------------------------------------- changes being measured
 def test_expert_specs_name_a_variant_and_its_changes():
-    from monoavoid.contingency.expert import make_expert, parse_expert
+    from monoavoid.contingency.expert import canonical_expert, make_expert, parse_expert
     from monoavoid.system.systems import SystemConfig
 
     assert parse_expert("remembering") == ("remembering", ())
-    assert parse_expert("improved+replan+own-lane") == ("improved", ("replan", "own-lane"))
+    assert parse_expert("improved+replan+own-lane") == ("improved", ("own-lane", "replan"))  # CHANGES's order
+    assert canonical_expert("remembering+replan+turn-check") == "remembering+turn-check+replan"
     expert = make_expert("remembering+turn-check+replan")
     assert expert.memory and expert.turn_check and expert.replan and not expert.own_lane
     plain = make_expert("remembering")
@@ -435,6 +436,21 @@ def test_own_lane_reads_the_drone_where_it_is_not_where_the_grid_ends():
     assert nearest_free_side(depth, y, GEOMETRY, 0.65, 4.5, own_lane=True) == 0
     assert nearest_free_side(depth, 0.0, GEOMETRY, 0.65, 4.5, own_lane=True) == nearest_free_side(
         depth, 0.0, GEOMETRY, 0.65, 4.5)  # inside the grid the two agree
+    # Past the grid's end with its own lane blocked and the grid's end free: the move is back onto the track
+    # (it tied with the move off it, and the tie went outward: review).
+    assert nearest_free_side(depth_map([6], 4.0), y, GEOMETRY, 0.65, 4.5, own_lane=True) == -1
+    assert nearest_free_side(depth_map([6], 4.0), -y, GEOMETRY, 0.65, 4.5, own_lane=True) != -1
+
+
+def test_what_turn_check_reads_as_beside_in_view():
+    from monoavoid.contingency.expert import _sides_near
+
+    assert _sides_near(depth_map(range(6, 10), distance=2.0), GEOMETRY, 0.65) == set()  # dead ahead: not beside
+    beside = depth_map()
+    beside[3:6, 0] = 1.5
+    assert _sides_near(beside, GEOMETRY, 0.65) == {1}
+    beside[3:6, 15] = 1.5
+    assert _sides_near(beside, GEOMETRY, 0.65) == {1, -1}
 
 
 def test_replan_stops_the_pass_in_front_of_the_next_obstacle_and_chooses_again():
@@ -456,7 +472,19 @@ def test_replan_stops_the_pass_in_front_of_the_next_obstacle_and_chooses_again()
         assert expert.phase is Phase.STOPPING and expert.replans == 1
         expert.act(obs_for(next_car, vx=0.0))  # stopped: a side is chosen again
         assert expert.phase is Phase.SIDESTEP and expert.side != 0
+    # A pass that began in front of an obstacle (no side free, an obstacle beside) is what was chosen: no
+    # replan, so an activation there stays as short as before and the deadlock count still sees it.
+    cornered = depth_map(range(6, 10), distance=1.8)
+    for replan in (False, True):
+        expert = ImprovedExpert(replan=replan)
+        expert.start(obs_for(clear))
+        expert.act(obs_for(clear))
+        expert.phase = Phase.PASSING  # as `_pass_forward` leaves it
+        expert.replan_armed = None
+        expert.act(obs_for(cornered, vx=0.3))
+        assert expert.finished and expert.replans == 0, replan
     expert.replans = MAX_REPLANS  # the last allowed: a pass that meets an obstacle ends as before
+    expert.replan_armed = True
     expert.phase = Phase.PASSING
     expert.act(obs_for(depth_map(range(6, 10), distance=1.5), vx=2.5))
     assert expert.finished

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import monoavoid  # sets MUJOCO_GL before anything imports mujoco
-from monoavoid.contingency.expert import parse_expert
+from monoavoid.contingency.expert import canonical_expert
 from monoavoid.system.systems import ASTARS, DEPTHS, EXPERTS, SYSTEMS, TRIGGERS
 
 
@@ -429,10 +429,9 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
 
 def _expert_spec(spec: str) -> str:
     try:
-        parse_expert(spec)
+        return canonical_expert(spec)
     except ValueError as error:
         raise argparse.ArgumentTypeError(str(error)) from None
-    return spec
 
 
 def _add_hybrid_flags(parser: argparse.ArgumentParser) -> None:

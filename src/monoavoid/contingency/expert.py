@@ -170,6 +170,8 @@ def nearest_free_side(depth: np.ndarray, y_m: float, geometry: CameraGeometry, h
             if wall[j] and not own_wall:
                 break
             j += step
+        if own_lane and (grid[j if 0 <= j < len(grid) else here] - y_m) * side < 0:
+            continue  # the drone is past the grid's end: the free point there lies the other way, on the track
         if 0 <= j < len(grid) and not blocked[j]:
             moves[side] = abs(grid[j] - y_m)
     if not moves:
@@ -189,10 +191,18 @@ def _obstacle_beside(depth: np.ndarray, y_m: float, geometry: CameraGeometry, ha
     return False
 
 
-def _sides_near(depth: np.ndarray, y_m: float, geometry: CameraGeometry, beside_m: float = 2.5) -> set[int]:
-    """The sides (+1 left, -1 right) on which this frame shows a middle-row cell nearer than `beside_m`."""
+def _sides_near(depth: np.ndarray, geometry: CameraGeometry, half_width_m: float, beside_m: float = 2.5) -> set[int]:
+    """The sides (+1 left, -1 right) on which this frame shows a middle-row cell nearer than `beside_m` lying
+    wholly outside the drone's corridor (+-`half_width_m`) on that side; a cell in the corridor is the obstacle
+    ahead, not one beside."""
     d = middle_row_depth(depth)
-    return {1 if geometry.tan_centres[i] > 0 else -1 for i in np.flatnonzero(d < beside_m)}
+    sides = set()
+    for i in np.flatnonzero(d < beside_m):
+        if d[i] * geometry.tan_edges[i + 1] > half_width_m:  # its right edge is left of the corridor
+            sides.add(1)
+        elif d[i] * geometry.tan_edges[i] < -half_width_m:
+            sides.add(-1)
+    return sides
 
 
 BESIDE_BEHIND_M = 2.5  # a remembered square this far behind the drone's nose may still be beside it (a car ~4.5 m)
@@ -221,6 +231,9 @@ class ImprovedExpert(PaperExpert):
                  **kwargs) -> None:
         super().__init__(config, depth_key, **kwargs)
         self.memory = memory
+        """Remember what earlier frames showed (`SquareMemory`, as the improved A*), and never sidestep towards
+        a remembered obstacle beside the drone: on a street of cars on both sides, the car being passed has left
+        the camera's 90 deg view when the alarm comes (measured on `clutter`: docs/courses.md)."""
         self.turn_check = turn_check
         """At the boundary, turn round only if nothing lies beside the drone on the other side (remembered, or
         nearer than 2.5 m in this frame); else pass forward on the line reached."""
@@ -228,11 +241,12 @@ class ImprovedExpert(PaperExpert):
         """The free-side search asks about the drone's own lateral position (`nearest_free_side`)."""
         self.replan = replan
         """An obstacle in the pass's corridor within REPLAN_RANGE_M stops the pass and a side is chosen again
-        (up to MAX_REPLANS times), instead of handing the drone back in front of it."""
+        (up to MAX_REPLANS times), instead of handing the drone back in front of it. Only an obstacle that came
+        across the line during the pass: one already there when it began is what the pass was chosen for
+        (passing forward beside a car, or in front of one with no side free), and stopping for it again would
+        only lengthen an activation the deadlock count must see as short."""
         self.replans = 0
-        """Remember what earlier frames showed (`SquareMemory`, as the improved A*), and never sidestep towards
-        a remembered obstacle beside the drone: on a street of cars on both sides, the car being passed has left
-        the camera's 90 deg view when the alarm comes (measured on `clutter`: docs/courses.md)."""
+        self.replan_armed: bool | None = None  # set on the pass's first step: was its corridor clear then?
         self.pass_on_false_alarm = pass_on_false_alarm
         self.short_activations = 0
         self.geometry = CameraGeometry.from_config(self.config)
@@ -285,6 +299,7 @@ class ImprovedExpert(PaperExpert):
         super().start(obs)
         self.turned = False
         self.replans = 0
+        self.replan_armed = None
         self.clear_at_y = 0.0
         self.passed_m = 0.0
         self.obstacle_ahead_m = 0.0
@@ -347,7 +362,9 @@ class ImprovedExpert(PaperExpert):
             if self.turned:
                 return True
             self.turned = True  # the boundary came first: try the other side once
-            if self.turn_check and -self.side in self.sides_beside(y) | _sides_near(depth, y, self.geometry):
+            if self.turn_check and -self.side in self.sides_beside(y) | _sides_near(
+                depth, self.geometry, self.corridor_half_width_m
+            ):
                 return True  # not across what lies beside the drone: pass forward on this line
             self.side = -self.side
         return False
@@ -370,12 +387,16 @@ class ImprovedExpert(PaperExpert):
             else:
                 return fly_world(0.0, float(np.clip(2.5 * (target - y), -1.5, 1.5)), yaw, yaw_rate=-yaw)
         if self.phase is Phase.PASSING:
-            if self.replan and self.replans < MAX_REPLANS and corridor_blocked(
+            blocked_near = self.replan and corridor_blocked(
                 obs[self.depth_key], self.geometry, self.corridor_half_width_m, REPLAN_RANGE_M
-            ):
+            )
+            if self.replan_armed is None:
+                self.replan_armed = not blocked_near
+            if self.replan_armed and blocked_near and self.replans < MAX_REPLANS:
                 # The next obstacle across the line: stop and choose again, rather than hand the drone back,
                 # at speed, to the pilot the predictor has just overruled.
                 self.replans += 1
+                self.replan_armed = None
                 self.turned = False
                 self.passed_m = 0.0
                 self.stop_steps = 0
@@ -411,7 +432,13 @@ def parse_expert(spec: str) -> tuple[str, tuple[str, ...]]:
             raise ValueError(f"expert {spec!r}: the changes modify the improved expert, not Algorithm 1 ('paper')")
     if len(set(changes)) != len(changes):
         raise ValueError(f"expert {spec!r} names a change twice")
-    return variant, tuple(changes)
+    return variant, tuple(sorted(changes, key=CHANGES.index))
+
+
+def canonical_expert(spec: str) -> str:
+    """The spec with its changes in CHANGES's order: the same expert is the same setting (resume, reuse)."""
+    variant, changes = parse_expert(spec)
+    return "+".join((variant, *changes))
 
 
 def make_expert(spec: str, config: EnvConfig | None = None, depth_key: str = "depth") -> PaperExpert:

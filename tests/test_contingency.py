@@ -388,13 +388,16 @@ def test_expert_specs_name_a_variant_and_its_changes():
     from monoavoid.contingency.expert import canonical_expert, make_expert, parse_expert
     from monoavoid.system.systems import SystemConfig
 
-    assert parse_expert("remembering") == ("remembering", ())
+    assert parse_expert("remembering") == ("remembering", ("turn-check",))  # kept by the rule (2026-12-18)
+    assert canonical_expert("remembering+turn-check") == "remembering" and parse_expert("improved") == ("improved", ())
     assert parse_expert("improved+replan+own-lane") == ("improved", ("own-lane", "replan"))  # CHANGES's order
-    assert canonical_expert("remembering+replan+turn-check") == "remembering+turn-check+replan"
+    assert canonical_expert("improved+replan+turn-check") == "improved+turn-check+replan"
     expert = make_expert("remembering+turn-check+replan")
     assert expert.memory and expert.turn_check and expert.replan and not expert.own_lane
     plain = make_expert("remembering")
-    assert plain.memory and not (plain.turn_check or plain.own_lane or plain.replan)
+    assert plain.memory and plain.turn_check and not (plain.own_lane or plain.replan)
+    improved = make_expert("improved")
+    assert not (improved.memory or improved.turn_check or improved.own_lane or improved.replan)
     for spec, named in (("remembering+wobble", "wobble"), ("paper+replan", "Algorithm 1"), ("smart", "smart"),
                         ("improved+replan+replan", "twice")):
         with pytest.raises(ValueError, match=named):

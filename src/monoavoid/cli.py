@@ -440,7 +440,7 @@ def _add_hybrid_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--expert", type=_expert_spec, default="remembering", metavar="{" + ",".join(EXPERTS) + "}",
                         help="contingency expert: Algorithm 1 as written (paper), corridor-clearing (improved), or "
                              "that and never sidestepping into an obstacle it saw earlier beside it (remembering); "
-                             "the last two take changes being measured after '+' (e.g. remembering+replan; "
+                             "the last two take changes after '+' (e.g. remembering+replan; "
                              "docs/contingency.md)")
     parser.add_argument("--astar", choices=list(ASTARS), default="paper",
                         help="A* contingency: Procedures A-D on the current frame (paper) or with the squares of "

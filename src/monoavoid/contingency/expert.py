@@ -417,6 +417,9 @@ class ImprovedExpert(PaperExpert):
 
 
 VARIANTS = ("paper", "improved", "remembering")
+INCLUDED = {"remembering": ("turn-check",)}
+"""Changes a variant flies with, kept by the rule of docs/contingency.md (turn-check: 2026-12-18); naming them
+again changes nothing."""
 
 
 def parse_expert(spec: str) -> tuple[str, tuple[str, ...]]:
@@ -432,13 +435,14 @@ def parse_expert(spec: str) -> tuple[str, tuple[str, ...]]:
             raise ValueError(f"expert {spec!r}: the changes modify the improved expert, not Algorithm 1 ('paper')")
     if len(set(changes)) != len(changes):
         raise ValueError(f"expert {spec!r} names a change twice")
+    changes = {*changes, *INCLUDED.get(variant, ())}
     return variant, tuple(sorted(changes, key=CHANGES.index))
 
 
 def canonical_expert(spec: str) -> str:
     """The spec with its changes in CHANGES's order: the same expert is the same setting (resume, reuse)."""
     variant, changes = parse_expert(spec)
-    return "+".join((variant, *changes))
+    return "+".join((variant, *(c for c in changes if c not in INCLUDED.get(variant, ()))))
 
 
 def make_expert(spec: str, config: EnvConfig | None = None, depth_key: str = "depth") -> PaperExpert:

@@ -62,7 +62,8 @@ class SystemConfig:
     """"estimated" (the depth CNN's, the paper's system) or "true" (the env's depth)."""
     expert: str = "remembering"
     """"paper" (Algorithm 1), "improved" (corridor-clearing) or "remembering" (and never sidestepping into an
-    obstacle seen earlier beside it: the default since it was chosen beside policy_mix, docs/contingency.md)."""
+    obstacle seen earlier beside it, nor turning round across one at the track's edge: the default since it was
+    chosen beside policy_mix, docs/contingency.md); a variant takes +changes (`contingency.expert.CHANGES`)."""
     astar: str = "paper"
     """"paper" (Procedures A-D on the current frame) or "improved" (squares of earlier frames kept by dead
     reckoning, so a car beside the drone stays on the map)."""

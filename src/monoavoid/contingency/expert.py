@@ -435,8 +435,8 @@ def parse_expert(spec: str) -> tuple[str, tuple[str, ...]]:
             raise ValueError(f"expert {spec!r}: the changes modify the improved expert, not Algorithm 1 ('paper')")
     if len(set(changes)) != len(changes):
         raise ValueError(f"expert {spec!r} names a change twice")
-    changes = {*changes, *INCLUDED.get(variant, ())}
-    return variant, tuple(sorted(changes, key=CHANGES.index))
+    kept = {*changes, *INCLUDED.get(variant, ())}
+    return variant, tuple(sorted(kept, key=CHANGES.index))
 
 
 def canonical_expert(spec: str) -> str:

@@ -404,6 +404,7 @@ def test_expert_specs_name_a_variant_and_its_changes():
             parse_expert(spec)
     with pytest.raises(ValueError, match="wobble"):
         SystemConfig(expert="remembering+wobble")
+    assert SystemConfig(expert="remembering+replan+turn-check").expert == "remembering+replan"  # one spelling
 
 
 def test_turn_check_never_turns_round_across_what_lies_beside():

@@ -170,9 +170,9 @@ def nearest_free_side(depth: np.ndarray, y_m: float, geometry: CameraGeometry, h
             if wall[j] and not own_wall:
                 break
             j += step
-        if own_lane and (grid[j if 0 <= j < len(grid) else here] - y_m) * side < 0:
-            continue  # the drone is past the grid's end: the free point there lies the other way, on the track
         if 0 <= j < len(grid) and not blocked[j]:
+            if own_lane and (grid[j] - y_m) * side < 0:
+                continue  # the drone is past the grid's end: the free point there lies the other way, on the track
             moves[side] = abs(grid[j] - y_m)
     if not moves:
         return 0

@@ -12,7 +12,7 @@ from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from monoavoid.contingency.astar import AStarPlanner
-from monoavoid.contingency.expert import VARIANTS, make_expert, parse_expert
+from monoavoid.contingency.expert import VARIANTS, canonical_expert, make_expert
 from monoavoid.contingency.trigger import CorridorTrigger
 from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_POLICY, default_predictor, weights_path
 from monoavoid.sim.config import EnvConfig
@@ -95,7 +95,9 @@ class SystemConfig:
             raise ValueError(f"unknown system {self.system!r}; choose one of {', '.join(SYSTEMS)}")
         if self.depth not in DEPTHS:
             raise ValueError(f"depth must be 'estimated' or 'true', got {self.depth!r}")
-        parse_expert(self.expert)  # a variant of EXPERTS with optional +changes; names what is wrong
+        # A variant of EXPERTS with optional +changes (names what is wrong), in one spelling: the same expert is
+        # the same setting for resume, reuse and the flags-that-change-nothing check, from the CLI or Python.
+        object.__setattr__(self, "expert", canonical_expert(self.expert))
         if self.astar not in ASTARS:
             raise ValueError(f"astar must be 'paper' or 'improved', got {self.astar!r}")
         if self.trigger not in TRIGGERS:

@@ -157,3 +157,47 @@ def test_a_policy_flies_on_the_depth_cnn_it_was_trained_on_unless_told_otherwise
     assert depth_weights_for(SystemConfig(system="rl", policy_weights=str(policy), depth_weights="depth")) == "depth"
     assert depth_weights_for(SystemConfig(system="rl", policy_weights=str(policy), depth="true")) is None
     assert depth_weights_for(SystemConfig(system="expert-only")) == "depth"  # no policy: the registry's default
+
+
+def test_the_straight_pilots_guards_fly_on_the_depth_cnn_their_predictor_was_trained_on(tmp_path):
+    import json
+    import shutil
+
+    from monoavoid.registry import weights_path
+    from monoavoid.system.systems import SystemConfig, depth_weights_for
+
+    predictor = tmp_path / "collision_family.safetensors"
+    shutil.copy(weights_path("collision_straight"), predictor)
+    sidecar = json.loads(weights_path("collision_straight").with_suffix(".json").read_text())
+    predictor.with_suffix(".json").write_text(json.dumps({**sidecar, "depth_weights": "depth_mix"}))
+    for system in ("expert-only", "astar-only"):
+        assert depth_weights_for(SystemConfig(system=system, collision_weights=str(predictor))) == "depth_mix"
+        assert depth_weights_for(SystemConfig(system=system, collision_weights="collision_straight")) == "depth"
+        asked = SystemConfig(system=system, collision_weights=str(predictor), depth_weights="depth")
+        assert depth_weights_for(asked) == "depth"  # asked for wins
+        corridor = SystemConfig(system=system, collision_weights=str(predictor), trigger="corridor")
+        assert depth_weights_for(corridor) == "depth"  # no predictor flies
+    # around the RL pilot the policy decides, whichever predictor guards it
+    assert depth_weights_for(SystemConfig(system="hybrid-expert", policy_weights="policy",
+                                          collision_weights=str(predictor))) == "depth"
+
+
+def test_an_exported_predictor_names_the_depth_cnn_its_data_was_collected_on(tmp_path):
+    import json
+
+    from monoavoid.registry import weights_path
+    from monoavoid.safety.training import depth_of_data
+
+    def folder(name, **config):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "manifest.json").write_text(json.dumps({"config": config}))
+        return str(tmp_path / name)
+
+    mix = folder("mix", depth="estimated", depth_weights=str(weights_path("depth_mix")))
+    assert depth_of_data([mix]) == "depth_mix"  # a registered file by its name, not this machine's path
+    own = folder("own", depth="estimated", depth_weights="/elsewhere/mine.safetensors")
+    assert depth_of_data([own]) == "/elsewhere/mine.safetensors"
+    assert depth_of_data([mix, own]) is None  # folders that disagree name none
+    assert depth_of_data([folder("unnamed", depth="estimated", depth_weights=None)]) is None
+    assert depth_of_data([folder("true", depth="true", depth_weights=None)]) is None
+    assert depth_of_data([str(tmp_path / "missing")]) is None

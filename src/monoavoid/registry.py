@@ -34,6 +34,9 @@ DEFAULT_DEPTH = "depth"
 GUARDED_BY = "guarded_by"
 """A policy sidecar's key: {system or "rl": predictor name}, the predictors trained beside that pilot (for the
 hybrid named, or for the pilot flying alone)."""
+DEPTH_TRAINED_ON = "depth_weights"
+"""A predictor sidecar's key: the depth CNN its data was seen through (a registered name, or a path). A system
+around the straight pilot flies on it unless told otherwise (`systems.depth_weights_for`)."""
 
 _KINDS = (("collision_", "collision predictor"), ("policy", "rainbow policy"), ("depth", "depth cnn"))
 
@@ -71,6 +74,18 @@ def weights_path(name_or_path: str | Path) -> Path:
             return candidate
     raise WeightsError(f"no weights named {text!r}; registered: {', '.join(list_weights())} "
                        "(or pass a path to a .safetensors file)")
+
+
+def registered_name(name_or_path: str | Path) -> str:
+    """A weights file's registered name where it is one of the registry's files (so that a sidecar does not keep
+    this machine's path), else `name_or_path` as given."""
+    text = str(name_or_path)
+    path = Path(text)
+    if path.suffix == ".safetensors" and path.is_file():
+        for folder in _folders():
+            if path.resolve().parent == folder.resolve():
+                return path.stem
+    return text
 
 
 def default_predictor(nominal: str, system: str | None = None, policy_weights: str | Path | None = None,

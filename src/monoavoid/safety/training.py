@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from monoavoid.features import check_policy_inputs, with_track_edges
+from monoavoid.registry import DEPTH_TRAINED_ON, registered_name
 from monoavoid.safety.data import (
     BACKFILL_SCRIPT,
     SOURCE_SHIFT,
@@ -363,4 +364,23 @@ def export_collision_weights(run_dir: str | Path, dest: str | Path, evaluation: 
                        best_batches=summary["best_batches"])
     if evaluation is not None:
         sidecar["evaluation"] = evaluation
+    trained_on = depth_of_data(sidecar.get("config", {}).get("data", []))
+    if trained_on is not None:
+        sidecar.setdefault(DEPTH_TRAINED_ON, trained_on)
     return save_tensors(dest, tensors, sidecar)
+
+
+def depth_of_data(folders: list[str]) -> str | None:
+    """The depth CNN every one of `folders` (collect-collision outputs) was collected on, as a registered name
+    where the file is a registered one; None where it was not named (the collector's default of its day), for
+    true depth, or where the folders disagree or have no manifest."""
+    names = set()
+    for folder in folders:
+        manifest = Path(folder) / "manifest.json"
+        if not manifest.is_file():
+            return None
+        config = json.loads(manifest.read_text()).get("config", {})
+        if config.get("depth") != "estimated" or not config.get("depth_weights"):
+            return None
+        names.add(registered_name(config["depth_weights"]))
+    return names.pop() if len(names) == 1 else None

@@ -14,7 +14,7 @@ from typing import Any
 from monoavoid.contingency.astar import AStarPlanner
 from monoavoid.contingency.expert import VARIANTS, canonical_expert, make_expert
 from monoavoid.contingency.trigger import CorridorTrigger
-from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_POLICY, default_predictor, weights_path
+from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_POLICY, DEPTH_TRAINED_ON, default_predictor, weights_path
 from monoavoid.sim.config import EnvConfig
 from monoavoid.sim.courses import load_course
 from monoavoid.sim.env import StreetCourseEnv
@@ -186,7 +186,8 @@ def predictor_for(config: SystemConfig) -> str:
 def depth_weights_for(config: SystemConfig) -> str | None:
     """The depth CNN a system flies on (None on true depth): the one asked for; else, around the RL pilot, the
     one its policy was trained on (its sidecar's `config.depth_weights`), so that a policy trained on another CNN
-    is never flown on the default one unasked; else the registry's default."""
+    is never flown on the default one unasked; around the straight pilot (which reads no depth), the one its
+    predictor's data was seen through (the predictor sidecar's `depth_weights`); else the registry's default."""
     if config.depth != "estimated":
         return None
     if config.depth_weights:
@@ -196,6 +197,13 @@ def depth_weights_for(config: SystemConfig) -> str | None:
         sidecar = policy.with_suffix(".json")
         remedy = f"restore it (git checkout -- {sidecar}, in a source checkout) or retrain the policy"
         trained_on = (read_json(sidecar, remedy).get("config", {}).get("depth_weights") if sidecar.exists() else None)
+        if trained_on:
+            return str(trained_on)
+    elif config.trigger == "learned" and config.system in ("expert-only", "astar-only"):
+        predictor = weights_path(config.collision_weights or predictor_for(config))
+        sidecar = predictor.with_suffix(".json")
+        remedy = f"restore it (git checkout -- {sidecar}, in a source checkout) or retrain the predictor"
+        trained_on = read_json(sidecar, remedy).get(DEPTH_TRAINED_ON) if sidecar.exists() else None
         if trained_on:
             return str(trained_on)
     return DEFAULT_DEPTH

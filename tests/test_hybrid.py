@@ -156,7 +156,8 @@ def test_a_policy_flies_on_the_depth_cnn_it_was_trained_on_unless_told_otherwise
         assert depth_weights_for(SystemConfig(system=system)) == "depth_mix"  # the default, policy_mix's
     assert depth_weights_for(SystemConfig(system="rl", policy_weights=str(policy), depth_weights="depth")) == "depth"
     assert depth_weights_for(SystemConfig(system="rl", policy_weights=str(policy), depth="true")) is None
-    assert depth_weights_for(SystemConfig(system="expert-only")) == "depth"  # no policy: the registry's default
+    assert depth_weights_for(SystemConfig(system="expert-only")) == "depth_mix"  # no policy: the system's default
+    assert depth_weights_for(SystemConfig(system="astar-only")) == "depth"  # the registry's default
 
 
 def test_the_straight_pilots_guards_fly_on_the_depth_cnn_their_predictor_was_trained_on(tmp_path):
@@ -172,11 +173,12 @@ def test_the_straight_pilots_guards_fly_on_the_depth_cnn_their_predictor_was_tra
     predictor.with_suffix(".json").write_text(json.dumps({**sidecar, "depth_weights": "depth_mix"}))
     for system in ("expert-only", "astar-only"):
         assert depth_weights_for(SystemConfig(system=system, collision_weights=str(predictor))) == "depth_mix"
-        assert depth_weights_for(SystemConfig(system=system, collision_weights="collision_straight")) == "depth"
+        unnamed = "depth_mix" if system == "expert-only" else "depth"  # a predictor that names none: the default
+        assert depth_weights_for(SystemConfig(system=system, collision_weights="collision_straight")) == unnamed
         asked = SystemConfig(system=system, collision_weights=str(predictor), depth_weights="depth")
         assert depth_weights_for(asked) == "depth"  # asked for wins
         corridor = SystemConfig(system=system, collision_weights=str(predictor), trigger="corridor")
-        assert depth_weights_for(corridor) == "depth"  # no predictor flies
+        assert depth_weights_for(corridor) == unnamed  # no predictor flies
     # around the RL pilot the policy decides, whichever predictor guards it
     assert depth_weights_for(SystemConfig(system="hybrid-expert", policy_weights="policy",
                                           collision_weights=str(predictor))) == "depth"

@@ -48,8 +48,9 @@ paper-course networks and the improved expert (`PAPER_COURSE`), the defaults whe
 they hold on every CPU kind they were recorded on."""
 PAPER_COURSE = {"rl": {"policy_weights": "policy"}, "hybrid-astar": {"policy_weights": "policy"},
                 "hybrid-expert": {"policy_weights": "policy", "expert": "improved"},
-                "expert-only": {"expert": "improved"}}
-"""The settings the defaults moved from on 2026-12-18, per system whose defaults moved."""
+                "expert-only": {"expert": "improved", "depth_weights": "depth"}}
+"""The settings the defaults moved from on 2026-12-18 (expert-only's depth CNN on 2026-12-22), per system whose
+defaults moved."""
 
 
 def _fly(name: str, seed: int) -> dict:

@@ -388,7 +388,8 @@ def _add_depth_flags(parser: argparse.ArgumentParser) -> None:
                         help="depth map every part reads: the depth CNN's estimate (the paper's system; default) "
                              "or the true one")
     parser.add_argument("--depth-weights", help="depth CNN weights, a registered name or a path (default: the "
-                                                "one the RL pilot was trained on, else depth)")
+                                                "one the RL pilot was trained on; expert-only: depth_mix; "
+                                                "else depth)")
 
 
 def _add_course_flag(parser: argparse.ArgumentParser) -> None:

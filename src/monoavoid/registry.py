@@ -31,6 +31,10 @@ fly), and the lambda-20 policy trained on true depth."""
 DEFAULT_PREDICTOR = {"rl": "collision_rl", "straight": "collision_straight"}
 """The collision predictor guarding each nominal pilot, trained on that pilot's flights."""
 DEFAULT_DEPTH = "depth"
+DEFAULT_DEPTH_BY_SYSTEM = {"expert-only": "depth_mix"}
+"""Systems without the RL pilot whose depth CNN is not DEFAULT_DEPTH unless asked: expert-only flies the course
+family's CNN since 2026-12-22, chosen on validation courses over `depth` (docs/safety.md, "expert-only on the
+course family"); astar-only, not flown there, keeps `depth`."""
 GUARDED_BY = "guarded_by"
 """A policy sidecar's key: {system or "rl": predictor name}, the predictors trained beside that pilot (for the
 hybrid named, or for the pilot flying alone)."""

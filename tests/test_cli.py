@@ -218,6 +218,29 @@ def test_a_resume_refuses_rows_flown_by_a_weights_file_since_retrained_in_place(
     _check_settings(csv_path, config, resuming=True)
 
 
+def test_a_resume_compares_weights_by_content_so_rows_written_in_another_checkout_resume(tmp_path):
+    import shutil
+
+    from monoavoid.registry import weights_path
+    from monoavoid.system.evaluation import EvaluateConfig, _check_settings
+    from monoavoid.system.systems import SystemConfig
+
+    here, elsewhere, other = (tmp_path / name for name in ("here", "elsewhere", "other"))
+    for folder, source in ((here, "policy"), (elsewhere, "policy"), (other, "policy_l20")):
+        folder.mkdir()
+        shutil.copy(weights_path(source), folder / "policy.safetensors")
+    csv_path = tmp_path / "rl.csv"
+
+    def flown_with(folder):
+        return EvaluateConfig(system=SystemConfig(system="rl", policy_weights=str(folder / "policy.safetensors")),
+                              episodes=2)
+
+    _check_settings(csv_path, flown_with(here), resuming=False)
+    _check_settings(csv_path, flown_with(elsewhere), resuming=True)  # the same network at another path
+    with pytest.raises(ValueError, match=r"other policy weights \(\S*/elsewhere/policy.safetensors then"):
+        _check_settings(csv_path, flown_with(other), resuming=True)
+
+
 def test_train_collision_refuses_a_threshold_fold_without_an_export_before_training(tmp_path, capsys):
     assert main(["train-collision", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "run"),
                  "--alarm-at", "0.9"]) == 2

@@ -32,7 +32,7 @@ from monoavoid.system.systems import (
     unused_settings,
 )
 from monoavoid.system.workers import check_backend, run_tasks
-from monoavoid.weights_io import atomic_write_text, changed_digests, git_revision, read_json, weights_digests
+from monoavoid.weights_io import atomic_write_text, git_revision, read_json, weights_digests
 
 log = logging.getLogger(__name__)
 REQUIRED_FIELDS = ["seed", "outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m",
@@ -235,18 +235,24 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
         # system never reads is not compared.
         defaults = {**asdict(SystemConfig()), **RECORDED_SINCE}
         unused = unused_settings(config.system.system, config.system.trigger)
+        # Since digests are kept, a weights file is compared by its content, not its path: the same networks in
+        # another checkout (a clone elsewhere, CI) resume the rows; older settings compare the paths.
+        by_content = {f"{role}_weights" for role in ("depth", "policy", "collision")} if (
+            saved.get("weights_sha256") is not None) else set()
         changed = [f"system.{k}" for k in sorted(wanted["system"])
-                   if k not in unused and saved["system"].get(k, defaults.get(k)) != wanted["system"][k]]
+                   if k not in unused | by_content and saved["system"].get(k, defaults.get(k)) != wanted["system"][k]]
         changed += [key for key in ("seed", "course") if saved.get(key) != json.loads(json.dumps(wanted[key]))]
         if changed:
             raise ValueError(f"{csv_path} was flown with other settings ({', '.join(changed)}: "
                              f"{', '.join(f'{_saved_value(saved, k)!r}' for k in changed)}); resume with the same "
                              "settings or evaluate into a new --csv")
-        retrained = changed_digests(saved.get("weights_sha256"), wanted["weights_sha256"])
-        if retrained:  # the same paths (checked above), other networks in them
-            raise ValueError(f"{csv_path} was flown with other {', '.join(retrained)} weights: the file(s) "
-                             f"{', '.join(str(wanted['system'][f'{r}_weights']) for r in retrained)} changed "
-                             "content since (retrained at the same path); evaluate into a new --csv")
+        other = [role for role in ("depth", "policy", "collision") if by_content and f"{role}_weights" not in unused
+                 and saved["weights_sha256"].get(role) != wanted["weights_sha256"].get(role)]
+        if other:
+            raise ValueError(f"{csv_path} was flown with other {', '.join(other)} weights (" + "; ".join(
+                f"{saved['system'].get(f'{r}_weights')} then, {wanted['system'][f'{r}_weights']} now"
+                for r in other) + "; a file of the same name retrained, or another file); resume with the "
+                "networks that flew it or evaluate into a new --csv")
         # every revision that flew rows is kept; told, not refused: most commits change no flight
         flown_by = saved.get("git_revisions") or ["unrecorded"]
         if revision not in flown_by:

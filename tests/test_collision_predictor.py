@@ -433,6 +433,9 @@ def test_a_predictor_reading_the_track_edges_warns_where_the_paper_vector_cannot
 
 
 def test_a_threshold_folded_into_the_exported_network_alarms_where_the_trained_one_did_at_it(tmp_path):
+    import json
+
+    from monoavoid.registry import weights_path
     from monoavoid.safety.evaluation import load_net
     from monoavoid.safety.training import TrainCollisionConfig, export_collision_weights, predict, train_collision
 
@@ -440,6 +443,11 @@ def test_a_threshold_folded_into_the_exported_network_alarms_where_the_trained_o
     train_collision(TrainCollisionConfig(data=(str(tmp_path / "data"),), out_dir=str(tmp_path / "run"), batches=100,
                                          eval_every=100))
     export_collision_weights(tmp_path / "run", tmp_path / "folded.safetensors", alarm_at=0.8)
+    assert "depth_weights" not in load_tensors(tmp_path / "folded.safetensors", "")[1]  # its data names no CNN
+    (tmp_path / "data" / "manifest.json").write_text(json.dumps(  # as a collector on depth_mix writes it
+        {"config": {"depth": "estimated", "depth_weights": str(weights_path("depth_mix"))}}))
+    export_collision_weights(tmp_path / "run", tmp_path / "named.safetensors")
+    assert load_tensors(tmp_path / "named.safetensors", "")[1]["depth_weights"] == "depth_mix"
     trained, folded = load_net(tmp_path / "run" / "best.safetensors"), load_net(tmp_path / "folded.safetensors")
     rng = np.random.default_rng(0)  # frames between the classes, so that probabilities spread over (0, 1)
     frames = (rng.normal(0, 0.1, (4000, 160)) + rng.uniform(0, 1.5, (4000, 1)) * np.eye(160)[0]).astype(np.float32)

@@ -160,28 +160,15 @@ def test_a_policy_flies_on_the_depth_cnn_it_was_trained_on_unless_told_otherwise
     assert depth_weights_for(SystemConfig(system="astar-only")) == "depth"  # the registry's default
 
 
-def test_the_straight_pilots_guards_fly_on_the_depth_cnn_their_predictor_was_trained_on(tmp_path):
-    import json
-    import shutil
-
-    from monoavoid.registry import weights_path
+def test_expert_only_flies_the_family_cnn_whichever_predictor_guards_it():
+    """Chosen on validation courses (docs/safety.md): `collision_straight`, trained on `depth`, flies best on
+    `depth_mix`; a predictor does not pick the CNN, so re-making one cannot switch the system back."""
     from monoavoid.system.systems import SystemConfig, depth_weights_for
 
-    predictor = tmp_path / "collision_family.safetensors"
-    shutil.copy(weights_path("collision_straight"), predictor)
-    sidecar = json.loads(weights_path("collision_straight").with_suffix(".json").read_text())
-    predictor.with_suffix(".json").write_text(json.dumps({**sidecar, "depth_weights": "depth_mix"}))
-    for system in ("expert-only", "astar-only"):
-        assert depth_weights_for(SystemConfig(system=system, collision_weights=str(predictor))) == "depth_mix"
-        unnamed = "depth_mix" if system == "expert-only" else "depth"  # a predictor that names none: the default
-        assert depth_weights_for(SystemConfig(system=system, collision_weights="collision_straight")) == unnamed
-        asked = SystemConfig(system=system, collision_weights=str(predictor), depth_weights="depth")
-        assert depth_weights_for(asked) == "depth"  # asked for wins
-        corridor = SystemConfig(system=system, collision_weights=str(predictor), trigger="corridor")
-        assert depth_weights_for(corridor) == unnamed  # no predictor flies
-    # around the RL pilot the policy decides, whichever predictor guards it
-    assert depth_weights_for(SystemConfig(system="hybrid-expert", policy_weights="policy",
-                                          collision_weights=str(predictor))) == "depth"
+    for options in ({}, {"collision_weights": "collision_straight"}, {"trigger": "corridor"}):
+        assert depth_weights_for(SystemConfig(system="expert-only", **options)) == "depth_mix"
+        assert depth_weights_for(SystemConfig(system="astar-only", **options)) == "depth"
+    assert depth_weights_for(SystemConfig(system="expert-only", depth_weights="depth")) == "depth"  # asked for
 
 
 def test_an_exported_predictor_names_the_depth_cnn_its_data_was_collected_on(tmp_path):
@@ -189,6 +176,7 @@ def test_an_exported_predictor_names_the_depth_cnn_its_data_was_collected_on(tmp
 
     from monoavoid.registry import weights_path
     from monoavoid.safety.training import depth_of_data
+    from monoavoid.weights_io import file_digest
 
     def folder(name, **config):
         (tmp_path / name).mkdir()
@@ -197,6 +185,11 @@ def test_an_exported_predictor_names_the_depth_cnn_its_data_was_collected_on(tmp
 
     mix = folder("mix", depth="estimated", depth_weights=str(weights_path("depth_mix")))
     assert depth_of_data([mix]) == "depth_mix"  # a registered file by its name, not this machine's path
+    (tmp_path / "moved").mkdir()  # collected in another checkout: named by the digest its manifest keeps
+    (tmp_path / "moved" / "manifest.json").write_text(json.dumps({
+        "config": {"depth": "estimated", "depth_weights": "/another/checkout/depth_mix.safetensors"},
+        "weights_sha256": {"depth": file_digest(weights_path("depth_mix"))}}))
+    assert depth_of_data([str(tmp_path / "moved")]) == "depth_mix"
     own = folder("own", depth="estimated", depth_weights="/elsewhere/mine.safetensors")
     assert depth_of_data([own]) == "/elsewhere/mine.safetensors"
     assert depth_of_data([mix, own]) is None  # folders that disagree name none

@@ -17,7 +17,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from monoavoid.weights_io import WeightsError, load_tensors, read_json
+from monoavoid.weights_io import WeightsError, file_digest, load_tensors, read_json
 
 PACKAGE_DIR = Path(str(resources.files("monoavoid") / "weights"))
 EXTRAS_DIR = Path(__file__).resolve().parents[2] / "extras" / "weights"
@@ -39,8 +39,8 @@ GUARDED_BY = "guarded_by"
 """A policy sidecar's key: {system or "rl": predictor name}, the predictors trained beside that pilot (for the
 hybrid named, or for the pilot flying alone)."""
 DEPTH_TRAINED_ON = "depth_weights"
-"""A predictor sidecar's key: the depth CNN its data was seen through (a registered name, or a path). A system
-around the straight pilot flies on it unless told otherwise (`systems.depth_weights_for`)."""
+"""A predictor sidecar's key: the depth CNN its data was seen through (a registered name, or a path), for the
+record: what a system flies on is `systems.depth_weights_for`'s choice, not the predictor's."""
 
 _KINDS = (("collision_", "collision predictor"), ("policy", "rainbow policy"), ("depth", "depth cnn"))
 
@@ -80,10 +80,15 @@ def weights_path(name_or_path: str | Path) -> Path:
                        "(or pass a path to a .safetensors file)")
 
 
-def registered_name(name_or_path: str | Path) -> str:
-    """A weights file's registered name where it is one of the registry's files (so that a sidecar does not keep
-    this machine's path), else `name_or_path` as given."""
+def registered_name(name_or_path: str | Path, sha256: str | None = None) -> str:
+    """A weights file's registered name where it is one of the registry's files, found by its content when its
+    digest is given (so a path from another checkout or machine is named too), else by its folder; else
+    `name_or_path` as given. A sidecar then names the network, not one machine's path to it."""
     text = str(name_or_path)
+    for folder in _folders():
+        for candidate in sorted(folder.glob("*.safetensors")):
+            if sha256 is not None and file_digest(candidate) == sha256:
+                return candidate.stem
     path = Path(text)
     if path.suffix == ".safetensors" and path.is_file():
         for folder in _folders():

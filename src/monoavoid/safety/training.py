@@ -364,7 +364,8 @@ def export_collision_weights(run_dir: str | Path, dest: str | Path, evaluation: 
                        best_batches=summary["best_batches"])
     if evaluation is not None:
         sidecar["evaluation"] = evaluation
-    trained_on = depth_of_data(sidecar.get("config", {}).get("data", []))
+    config = sidecar.get("config", {})
+    trained_on = depth_of_data([*config.get("data", []), *config.get("train_only", [])])
     if trained_on is not None:
         sidecar.setdefault(DEPTH_TRAINED_ON, trained_on)
     return save_tensors(dest, tensors, sidecar)
@@ -372,15 +373,17 @@ def export_collision_weights(run_dir: str | Path, dest: str | Path, evaluation: 
 
 def depth_of_data(folders: list[str]) -> str | None:
     """The depth CNN every one of `folders` (collect-collision outputs) was collected on, as a registered name
-    where the file is a registered one; None where it was not named (the collector's default of its day), for
-    true depth, or where the folders disagree or have no manifest."""
+    where the file is a registered one (by the digest the manifest keeps: the path may be another machine's);
+    None where it was not named (the collector's default of its day), for true depth, or where the folders
+    disagree or have no manifest."""
     names = set()
     for folder in folders:
         manifest = Path(folder) / "manifest.json"
         if not manifest.is_file():
             return None
-        config = json.loads(manifest.read_text()).get("config", {})
+        saved = json.loads(manifest.read_text())
+        config = saved.get("config", {})
         if config.get("depth") != "estimated" or not config.get("depth_weights"):
             return None
-        names.add(registered_name(config["depth_weights"]))
+        names.add(registered_name(config["depth_weights"], (saved.get("weights_sha256") or {}).get("depth")))
     return names.pop() if len(names) == 1 else None

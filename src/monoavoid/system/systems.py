@@ -14,14 +14,7 @@ from typing import Any
 from monoavoid.contingency.astar import AStarPlanner
 from monoavoid.contingency.expert import VARIANTS, canonical_expert, make_expert
 from monoavoid.contingency.trigger import CorridorTrigger
-from monoavoid.registry import (
-    DEFAULT_DEPTH,
-    DEFAULT_DEPTH_BY_SYSTEM,
-    DEFAULT_POLICY,
-    DEPTH_TRAINED_ON,
-    default_predictor,
-    weights_path,
-)
+from monoavoid.registry import DEFAULT_DEPTH, DEFAULT_DEPTH_BY_SYSTEM, DEFAULT_POLICY, default_predictor, weights_path
 from monoavoid.sim.config import EnvConfig
 from monoavoid.sim.courses import load_course
 from monoavoid.sim.env import StreetCourseEnv
@@ -84,8 +77,8 @@ class SystemConfig:
     threshold: float = 0.5
     """P(collision) above which the contingency takes over."""
     depth_weights: str | None = None
-    """Depth CNN weights (name or path; default: the one the RL pilot was trained on, else the one the system's
-    predictor names, else the registry's default for the system: `depth_weights_for`)."""
+    """Depth CNN weights (name or path; default: the one the RL pilot was trained on, else the registry's default
+    for the system, `depth_mix` for expert-only and `depth` for the others: `depth_weights_for`)."""
     policy_weights: str | None = None
     """Rainbow weights for `rl` and the hybrids (name or path; default: the shipped policy for the depth mode)."""
     collision_weights: str | None = None
@@ -193,9 +186,8 @@ def predictor_for(config: SystemConfig) -> str:
 def depth_weights_for(config: SystemConfig) -> str | None:
     """The depth CNN a system flies on (None on true depth): the one asked for; else, around the RL pilot, the
     one its policy was trained on (its sidecar's `config.depth_weights`), so that a policy trained on another CNN
-    is never flown on the default one unasked; around the straight pilot (which reads no depth), the one its
-    predictor's data was seen through (the predictor sidecar's `depth_weights`); else the registry's default for
-    the system (`DEFAULT_DEPTH_BY_SYSTEM`, else `DEFAULT_DEPTH`)."""
+    is never flown on the default one unasked; else the registry's default for the system
+    (`DEFAULT_DEPTH_BY_SYSTEM`, else `DEFAULT_DEPTH`)."""
     if config.depth != "estimated":
         return None
     if config.depth_weights:
@@ -207,13 +199,8 @@ def depth_weights_for(config: SystemConfig) -> str | None:
         trained_on = (read_json(sidecar, remedy).get("config", {}).get("depth_weights") if sidecar.exists() else None)
         if trained_on:
             return str(trained_on)
-    elif config.trigger == "learned" and config.system in ("expert-only", "astar-only"):
-        predictor = weights_path(config.collision_weights or predictor_for(config))
-        sidecar = predictor.with_suffix(".json")
-        remedy = f"restore it (git checkout -- {sidecar}, in a source checkout) or retrain the predictor"
-        trained_on = read_json(sidecar, remedy).get(DEPTH_TRAINED_ON) if sidecar.exists() else None
-        if trained_on:
-            return str(trained_on)
+    # Around the straight pilot the CNN is the system's, not its predictor's: `collision_straight`, trained on
+    # `depth`, flies best on `depth_mix` (docs/safety.md, "expert-only on the course family").
     return DEFAULT_DEPTH_BY_SYSTEM.get(config.system, DEFAULT_DEPTH)
 
 

@@ -237,7 +237,7 @@ def test_a_resume_compares_weights_by_content_so_rows_written_in_another_checkou
 
     _check_settings(csv_path, flown_with(here), resuming=False)
     _check_settings(csv_path, flown_with(elsewhere), resuming=True)  # the same network at another path
-    with pytest.raises(ValueError, match=r"other policy weights \(\S*/elsewhere/policy.safetensors then"):
+    with pytest.raises(ValueError, match=r"other policy weights \(policy_weights: \S*/elsewhere/policy.safetensors then"):
         _check_settings(csv_path, flown_with(other), resuming=True)
 
 

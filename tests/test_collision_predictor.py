@@ -359,6 +359,7 @@ def test_a_collection_shrunk_below_its_shards_is_refused(tmp_path):
 
 def test_a_collection_resume_refuses_a_policy_retrained_in_place(tmp_path):
     import shutil
+    from dataclasses import replace
 
     from monoavoid.registry import weights_path
     from monoavoid.system.collect_collision import CollectCollisionConfig, _check_manifest
@@ -369,8 +370,12 @@ def test_a_collection_resume_refuses_a_policy_retrained_in_place(tmp_path):
     (tmp_path / "d").mkdir()
     _check_manifest(tmp_path / "d", config)
     _check_manifest(tmp_path / "d", config)  # unchanged: resumes
+    (tmp_path / "moved").mkdir()  # the same network at another path (another checkout): resumes
+    shutil.copy(policy, tmp_path / "moved" / "policy.safetensors")
+    moved = replace(config, policy_weights=str(tmp_path / "moved" / "policy.safetensors"))
+    _check_manifest(tmp_path / "d", moved)
     retrain_in_place(policy)
-    with pytest.raises(ValueError, match="other policy weights"):
+    with pytest.raises(ValueError, match=r"other policy weights \(policy_weights: \S*/moved/policy.safetensors then"):
         _check_manifest(tmp_path / "d", config)
 
 

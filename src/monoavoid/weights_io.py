@@ -65,10 +65,18 @@ def weights_digests(paths: dict[str, str | None]) -> dict[str, str]:
     return {role: file_digest(path) for role, path in paths.items() if path is not None}
 
 
-def changed_digests(saved: dict[str, str] | None, current: dict[str, str]) -> list[str]:
-    """The roles whose weights file changed content since `saved` was written (records from before digests
-    were kept have none: nothing to compare)."""
-    return sorted(role for role, digest in (saved or {}).items() if role in current and current[role] != digest)
+WEIGHTS_ROLES = ("depth", "policy", "collision")
+"""The networks a flight reads, as the `{role}_weights` settings and `weights_sha256` digests name them."""
+
+
+def differing_weights(saved: dict[str, str] | None, current: dict[str, str],
+                      roles: tuple[str, ...] = WEIGHTS_ROLES) -> list[str]:
+    """The roles whose weights differ in content between two records' digests (a role that only one of them
+    read differs too), whatever their paths: a resume compares networks, so the same files in another checkout
+    resume. [] for a record from before digests were kept (its paths are compared instead)."""
+    if saved is None:
+        return []
+    return [role for role in roles if saved.get(role) != current.get(role)]
 
 
 def changed_settings(saved: dict[str, Any], current: dict[str, Any], may_change: tuple[str, ...] = (),

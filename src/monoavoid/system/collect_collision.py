@@ -39,7 +39,7 @@ from monoavoid.system.systems import (
     unused_settings,
 )
 from monoavoid.system.workers import check_backend, run_tasks
-from monoavoid.weights_io import changed_digests, read_json, weights_digests
+from monoavoid.weights_io import WEIGHTS_ROLES, differing_weights, read_json, weights_digests
 
 log = logging.getLogger(__name__)
 MANIFEST = "manifest.json"
@@ -199,6 +199,10 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
         # The hybrid's options are compared only where a hybrid flew and reads them (a pilot-alone folder recorded
         # the expert default of its day, and flew no expert).
         unused = set(HYBRID_OPTIONS) if config.hybrid is None else unused_settings(config.hybrid) & set(HYBRID_OPTIONS)
+        # Since digests are kept the networks are compared by content, not path (a folder moved or copied to
+        # another checkout resumes); older manifests compare the paths.
+        if previous.get("weights_sha256") is not None:
+            unused |= {f"{role}_weights" for role in WEIGHTS_ROLES}
         for key in ("pilot", "seed", "depth", "episodes_per_shard", "policy_weights", "depth_weights", "course",
                     "hybrid", "collision_weights", "counterfactual", "label_every", *HYBRID_OPTIONS):
             if key not in unused and previous["config"].get(key) != wanted["config"][key]:
@@ -208,11 +212,12 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
         if previous.get("course_config", wanted["course_config"]) != wanted["course_config"]:
             raise ValueError(f"{out} was collected on course {config.course!r} with other values (its file has "
                              "changed since); restore the file, or collect into a new folder")
-        retrained = changed_digests(previous.get("weights_sha256"), digests)
-        if retrained:  # the same paths (checked above), other networks in them
-            raise ValueError(f"{out} was collected with other {', '.join(retrained)} weights: the file(s) "
-                             f"{', '.join(str(resolved[f'{r}_weights']) for r in retrained)} changed content "
-                             "since (retrained at the same path); collect into a new folder")
+        other = differing_weights(previous.get("weights_sha256"), digests)
+        if other:
+            raise ValueError(f"{out} was collected with other {', '.join(other)} weights (" + "; ".join(
+                f"{r}_weights: {previous['config'].get(f'{r}_weights')} then, {resolved[f'{r}_weights']} now"
+                for r in other)
+                + "; a file of the same name retrained, or another file); collect into a new folder")
     tmp = path.with_name(MANIFEST + ".tmp")
     tmp.write_text(json.dumps(wanted, indent=2))
     os.replace(tmp, path)

@@ -32,7 +32,14 @@ from monoavoid.system.systems import (
     unused_settings,
 )
 from monoavoid.system.workers import check_backend, run_tasks
-from monoavoid.weights_io import atomic_write_text, git_revision, read_json, weights_digests
+from monoavoid.weights_io import (
+    WEIGHTS_ROLES,
+    atomic_write_text,
+    differing_weights,
+    git_revision,
+    read_json,
+    weights_digests,
+)
 
 log = logging.getLogger(__name__)
 REQUIRED_FIELDS = ["seed", "outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m",
@@ -237,8 +244,7 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
         unused = unused_settings(config.system.system, config.system.trigger)
         # Since digests are kept, a weights file is compared by its content, not its path: the same networks in
         # another checkout (a clone elsewhere, CI) resume the rows; older settings compare the paths.
-        by_content = {f"{role}_weights" for role in ("depth", "policy", "collision")} if (
-            saved.get("weights_sha256") is not None) else set()
+        by_content = {f"{role}_weights" for role in WEIGHTS_ROLES} if saved.get("weights_sha256") is not None else set()
         changed = [f"system.{k}" for k in sorted(wanted["system"])
                    if k not in unused | by_content and saved["system"].get(k, defaults.get(k)) != wanted["system"][k]]
         changed += [key for key in ("seed", "course") if saved.get(key) != json.loads(json.dumps(wanted[key]))]
@@ -246,11 +252,11 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
             raise ValueError(f"{csv_path} was flown with other settings ({', '.join(changed)}: "
                              f"{', '.join(f'{_saved_value(saved, k)!r}' for k in changed)}); resume with the same "
                              "settings or evaluate into a new --csv")
-        other = [role for role in ("depth", "policy", "collision") if by_content and f"{role}_weights" not in unused
-                 and saved["weights_sha256"].get(role) != wanted["weights_sha256"].get(role)]
+        other = differing_weights(saved.get("weights_sha256"), wanted["weights_sha256"],
+                                  tuple(role for role in WEIGHTS_ROLES if f"{role}_weights" not in unused))
         if other:
             raise ValueError(f"{csv_path} was flown with other {', '.join(other)} weights (" + "; ".join(
-                f"{saved['system'].get(f'{r}_weights')} then, {wanted['system'][f'{r}_weights']} now"
+                f"{r}_weights: {saved['system'].get(f'{r}_weights')} then, {wanted['system'][f'{r}_weights']} now"
                 for r in other) + "; a file of the same name retrained, or another file); resume with the "
                 "networks that flew it or evaluate into a new --csv")
         # every revision that flew rows is kept; told, not refused: most commits change no flight

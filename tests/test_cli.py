@@ -246,3 +246,22 @@ def test_train_collision_refuses_a_threshold_fold_without_an_export_before_train
                  "--alarm-at", "0.9"]) == 2
     assert "--export PATH" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()  # refused before anything was read or trained
+
+
+def test_eval_collision_collects_its_fresh_episodes_through_the_depth_cnn_asked_for(tmp_path, monkeypatch):
+    import monoavoid.system.collect_collision as collector
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def capture(config, *args, **kwargs):
+        seen.append(config)
+        raise Stop  # before anything is flown
+
+    monkeypatch.setattr(collector, "collect_collision", capture)
+    with pytest.raises(Stop):
+        main(["eval-collision", "--pilot", "straight", "--depth-weights", "depth_mix", "--episodes", "2",
+              "--data", str(tmp_path / "fresh")])
+    assert seen[0].depth_weights == "depth_mix" and seen[0].pilot == "straight"

@@ -96,6 +96,19 @@ def test_the_rounds_fly_the_nominal_pilot_asked_for(tmp_path):
         SafetyRoundsConfig(system="expert-only", policy_weights="policy_l20")
 
 
+def test_the_rounds_see_through_the_depth_cnn_asked_for():
+    """expert-only's rounds fly its default CNN (`depth_mix`) unless --depth-weights names another, and the
+    command line passes it through."""
+    from monoavoid.cli import build_parser
+    from monoavoid.system.safety_rounds import SafetyRoundsConfig, _hybrid
+    from monoavoid.system.systems import depth_weights_for
+
+    assert depth_weights_for(_hybrid(SafetyRoundsConfig(system="expert-only"))) == "depth_mix"
+    assert depth_weights_for(_hybrid(SafetyRoundsConfig(system="expert-only", depth_weights="depth"))) == "depth"
+    args = build_parser().parse_args(["train-safety", "--system", "expert-only", "--depth-weights", "depth"])
+    assert args.depth_weights == "depth"
+
+
 def test_the_default_predictor_is_the_one_trained_beside_the_pilot_and_the_hybrid(tmp_path):
     """A policy's sidecar names the predictors trained beside it, per hybrid or for the pilot alone; a policy
     that names none gets the shipped `collision_rl`, and an explicit predictor always wins."""

@@ -274,7 +274,8 @@ def _eval_collision(args: argparse.Namespace) -> int:
     if args.data is None or (len(data_dirs) == 1 and not any(Path(data_dirs[0]).glob("shard_*.npz"))):
         collect_collision(CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed,
                                                  out_dir=data_dirs[0], workers=args.workers, course=args.course,
-                                                 policy_weights=args.policy_weights))
+                                                 policy_weights=args.policy_weights,
+                                                 depth_weights=args.depth_weights))
     weights = args.weights or default_predictor(args.pilot, policy_weights=args.policy_weights)
     labels = args.labels or _trained_on_labels(weights)
     figures, _ = evaluate_collision(load_net(weights), load_collision_data(*data_dirs, labels=labels), seed=args.seed,
@@ -534,7 +535,7 @@ def _train_safety(args: argparse.Namespace) -> int:
     config = SafetyRoundsConfig(system=args.system, rounds=args.rounds, episodes=args.episodes,
                                 val_episodes=args.val_episodes, open_loop_data=tuple(args.open_loop_data),
                                 initial_weights=args.initial_weights, policy_weights=args.policy_weights,
-                                depth=args.depth, course=args.course,
+                                depth=args.depth, depth_weights=args.depth_weights, course=args.course,
                                 counterfactual=not args.observed_only, label_every=args.label_every,
                                 history=args.history, ema=args.ema, inputs=args.inputs, batches=args.batches,
                                 select_by=args.select_by, out_dir=args.out,
@@ -574,7 +575,7 @@ def _add_train_safety(sub) -> None:
     safety.add_argument("--initial-weights", help="round 0's predictor (default: the one trained beside the pilot)")
     safety.add_argument("--policy-weights", help="the nominal RL pilot the hybrid guards (name or path; default: "
                                                  "shipped); the rounds fly it")
-    safety.add_argument("--depth", choices=["estimated", "true"], default="estimated")
+    _add_depth_flags(safety)
     safety.add_argument("--batches", type=int, default=20_000, help="training batches per round")
     safety.add_argument("--select-by", choices=["protocol_f1", "average_precision"], default="protocol_f1",
                         help="open-loop figure that keeps each round's checkpoint (the rounds are chosen among in "
@@ -831,6 +832,9 @@ def _add_collision_commands(sub) -> None:
                              "shipped --pilot)")
     eval_c.add_argument("--policy-weights", help="the RL pilot the fresh episodes fly (name or path; default: the "
                                                  "shipped one, policy_mix; Table 5's: policy); --pilot rl only")
+    eval_c.add_argument("--depth-weights", help="the depth CNN the fresh episodes are collected through (name or "
+                                                "path; default: the pilot's, as collect-collision; a default "
+                                                "folder collected through another is refused, naming it)")
     eval_c.add_argument("--labels", choices=["collision", "failure"],
                         help="what a positive step leads to within the horizon (default: what the predictor was "
                              "trained on, its sidecar's labels)")

@@ -59,6 +59,8 @@ class SafetyRoundsConfig(HybridOptions):
     """The nominal RL pilot the hybrid guards (name or path; default: the shipped one). The rounds' flights and
     validations fly it: a predictor is for the pilot it was trained beside."""
     depth: str = "estimated"
+    depth_weights: str | None = None
+    """The depth CNN the rounds' flights and validations see through (default: the system's, `depth_weights_for`)."""
     course: str = "paper"
     counterfactual: bool = True
     label_every: int = 1
@@ -102,8 +104,9 @@ class SafetyRoundsConfig(HybridOptions):
 
 def _hybrid(config: SafetyRoundsConfig, weights: str | None = None) -> SystemConfig:
     """The hybrid the rounds fly, guarded by `weights`."""
-    return SystemConfig(system=config.system, depth=config.depth, policy_weights=config.policy_weights,
-                        collision_weights=weights, course=config.course, **config.hybrid_options())
+    return SystemConfig(system=config.system, depth=config.depth, depth_weights=config.depth_weights,
+                        policy_weights=config.policy_weights, collision_weights=weights, course=config.course,
+                        **config.hybrid_options())
 
 
 def _training_config(config: SafetyRoundsConfig, data: tuple[str, ...], out_dir: str) -> TrainCollisionConfig:
@@ -191,7 +194,8 @@ def train_safety(config: SafetyRoundsConfig, progress: Callable[[str], None] | N
             counterfactual=config.counterfactual,
             label_every=config.label_every, episodes=config.episodes, seed=config.seed + (k - 1) * config.episodes,
             out_dir=str(folder),
-            depth=config.depth, course=config.course, workers=config.workers, backend=config.backend,
+            depth=config.depth, depth_weights=config.depth_weights, course=config.course, workers=config.workers,
+            backend=config.backend,
             address=config.address, **config.hybrid_options()))
         data.append(str(folder))
         run = out / f"train_round{k}"

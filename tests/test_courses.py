@@ -158,7 +158,7 @@ def test_demo_flies_a_user_course(tmp_path):
     path.write_text(USER_COURSE)
     assert main(["demo", "--system", "expert-only", "--depth", "true", "--course", str(path), "--out", str(tmp_path),
                  "--format", "gif"]) == 0
-    summary = json.loads((tmp_path / "demo_expert-only_true_seed0.json").read_text())
+    summary = json.loads((tmp_path / "demo_expert-only_my_street_true_seed0.json").read_text())  # named by course
     assert summary["system_config"]["course"] == str(path) and summary["frames"] == summary["steps"]
     assert summary["course_config"]["course"]["track_half_width_m"] == 4.5  # every value, not only the name
     assert summary["track_half_width_m"] == 4.5

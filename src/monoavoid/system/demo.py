@@ -91,10 +91,14 @@ def run_demo(config: DemoConfig) -> DemoResult:
     finally:
         env.close()
     out = Path(config.out_dir)
-    stem = f"demo_{name}_{depth_mode}_seed{config.seed}"
+    course = unwrapped.config.course.name
+    # The course is in the names (the paper's street keeps the names of before), so demos of one seed on two
+    # courses do not overwrite each other.
+    on = "" if course == "paper" else f"_{course}"
+    stem = f"demo_{name}{on}_{depth_mode}_seed{config.seed}"
     video = write_video(frames, out / f"{stem}.{config.video_format}")
     plot = plot_controlled_episodes([row], unwrapped.config.course, out / f"{stem}_topdown.png",
-                                    title=f"{name}, {depth_mode} depth")
+                                    title=f"{name}, {depth_mode} depth" + ("" if course == "paper" else f", {course}"))
     summary = out / f"{stem}.json"
     public = {k: v for k, v in row.items() if k not in ("xy", "controllers", "cars")}
     atomic_write_text(summary, json.dumps({**public, "system": name, "depth": depth_mode, "frames": len(frames),

@@ -239,6 +239,14 @@ def test_a_resume_compares_weights_by_content_so_rows_written_in_another_checkou
     _check_settings(csv_path, flown_with(elsewhere), resuming=True)  # the same network at another path
     with pytest.raises(ValueError, match=r"other policy weights \(policy_weights: \S*/elsewhere/policy.safetensors then"):
         _check_settings(csv_path, flown_with(other), resuming=True)
+    settings = csv_path.with_name(csv_path.name + ".settings.json")
+    saved = json.loads(settings.read_text())
+    del saved["weights_sha256"]  # a record from before digests: its paths are all there is to compare
+    settings.write_text(json.dumps(saved))
+    _check_settings(csv_path, flown_with(elsewhere), resuming=True)  # the path it names
+    settings.write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match=r"system\.policy_weights"):
+        _check_settings(csv_path, flown_with(here), resuming=True)
 
 
 def test_train_collision_refuses_a_threshold_fold_without_an_export_before_training(tmp_path, capsys):
@@ -265,3 +273,12 @@ def test_eval_collision_collects_its_fresh_episodes_through_the_depth_cnn_asked_
         main(["eval-collision", "--pilot", "straight", "--depth-weights", "depth_mix", "--episodes", "2",
               "--data", str(tmp_path / "fresh")])
     assert seen[0].depth_weights == "depth_mix" and seen[0].pilot == "straight"
+
+
+def test_eval_collision_refuses_a_depth_cnn_for_folders_already_collected(tmp_path, capsys):
+    from tests.synthetic import synthetic_collision_shards
+
+    synthetic_collision_shards(tmp_path / "done")
+    assert main(["eval-collision", "--pilot", "straight", "--depth-weights", "depth_mix",
+                 "--data", str(tmp_path / "done")]) == 2
+    assert "--depth-weights" in capsys.readouterr().err

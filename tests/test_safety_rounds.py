@@ -107,6 +107,35 @@ def test_the_rounds_see_through_the_depth_cnn_asked_for():
     assert depth_weights_for(_hybrid(SafetyRoundsConfig(system="expert-only", depth_weights="depth"))) == "depth"
     args = build_parser().parse_args(["train-safety", "--system", "expert-only", "--depth-weights", "depth"])
     assert args.depth_weights == "depth"
+    with pytest.raises(ValueError, match="nothing reads it"):
+        SafetyRoundsConfig(system="expert-only", depth="true", depth_weights="depth")
+
+
+def test_the_rounds_validate_and_collect_through_the_depth_cnn_asked_for(tmp_path, monkeypatch):
+    from monoavoid.cli import main
+    from monoavoid.system import safety_rounds
+    from monoavoid.system.systems import depth_weights_for
+
+    flown = []
+
+    class Stop(Exception):
+        pass
+
+    def validate(config, path):
+        flown.append(depth_weights_for(config.system))
+        return {"completion_rate": 1.0, "collision_rate": 0.0, "out_of_bounds_rate": 0.0, "timeout_rate": 0.0,
+                "completion_rate_se": 0.0, "episode_length_mean": 1.0}
+
+    def collect(config, *args, **kwargs):
+        flown.append(depth_weights_for(config.system))
+        raise Stop  # before anything is flown
+
+    monkeypatch.setattr(safety_rounds, "evaluate", validate)
+    monkeypatch.setattr(safety_rounds, "collect_collision", collect)
+    with pytest.raises(Stop):
+        main(["train-safety", "--system", "expert-only", "--depth-weights", "depth", "--rounds", "1",
+              "--open-loop-data", str(tmp_path / "none"), "--out", str(tmp_path / "run")])
+    assert flown == ["depth", "depth"]  # round 0's validation, then round 1's collection
 
 
 def test_the_default_predictor_is_the_one_trained_beside_the_pilot_and_the_hybrid(tmp_path):

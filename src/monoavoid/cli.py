@@ -271,7 +271,11 @@ def _eval_collision(args: argparse.Namespace) -> int:
     data_dirs = args.data or [f"out/collision_eval_{args.pilot}_{course}{args.seed}"]
     # The default folder always goes through the collector, which resumes it and refuses one collected with other
     # settings (it was reused whatever --course or --episodes said); a folder of one's own is read as it is.
-    if args.data is None or (len(data_dirs) == 1 and not any(Path(data_dirs[0]).glob("shard_*.npz"))):
+    collecting = args.data is None or (len(data_dirs) == 1 and not any(Path(data_dirs[0]).glob("shard_*.npz")))
+    if args.depth_weights and not collecting:
+        raise ValueError(f"--depth-weights sets the CNN new episodes are collected through; {', '.join(data_dirs)} "
+                         "hold(s) collected ones, read as they are: leave it out, or pass an empty --data folder")
+    if collecting:
         collect_collision(CollectCollisionConfig(pilot=args.pilot, episodes=args.episodes, seed=args.seed,
                                                  out_dir=data_dirs[0], workers=args.workers, course=args.course,
                                                  policy_weights=args.policy_weights,
@@ -834,7 +838,8 @@ def _add_collision_commands(sub) -> None:
                                                  "shipped one, policy_mix; Table 5's: policy); --pilot rl only")
     eval_c.add_argument("--depth-weights", help="the depth CNN the fresh episodes are collected through (name or "
                                                 "path; default: the pilot's, as collect-collision; a default "
-                                                "folder collected through another is refused, naming it)")
+                                                "folder collected through another is refused, naming it; "
+                                                "refused with --data of collected folders)")
     eval_c.add_argument("--labels", choices=["collision", "failure"],
                         help="what a positive step leads to within the horizon (default: what the predictor was "
                              "trained on, its sidecar's labels)")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -91,14 +92,14 @@ def run_demo(config: DemoConfig) -> DemoResult:
     finally:
         env.close()
     out = Path(config.out_dir)
-    course = unwrapped.config.course.name
-    # The course is in the names (the paper's street keeps the names of before), so demos of one seed on two
-    # courses do not overwrite each other.
-    on = "" if course == "paper" else f"_{course}"
+    # The course is in the names (the shipped paper street keeps the names of before), so demos of one seed on
+    # two courses do not overwrite each other: a shipped name, or a course file's stem (never a path).
+    course = re.sub(r"[^\w.-]+", "_", Path(config.system.course).stem)
+    on = "" if config.system.course == "paper" else f"_{course}"
     stem = f"demo_{name}{on}_{depth_mode}_seed{config.seed}"
     video = write_video(frames, out / f"{stem}.{config.video_format}")
     plot = plot_controlled_episodes([row], unwrapped.config.course, out / f"{stem}_topdown.png",
-                                    title=f"{name}, {depth_mode} depth" + ("" if course == "paper" else f", {course}"))
+                                    title=f"{name}, {depth_mode} depth" + (f", {course}" if on else ""))
     summary = out / f"{stem}.json"
     public = {k: v for k, v in row.items() if k not in ("xy", "controllers", "cars")}
     atomic_write_text(summary, json.dumps({**public, "system": name, "depth": depth_mode, "frames": len(frames),

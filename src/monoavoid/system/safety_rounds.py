@@ -91,6 +91,8 @@ class SafetyRoundsConfig(HybridOptions):
         if self.system not in HYBRIDS:
             raise ValueError(f"system must be one of {', '.join(HYBRIDS)}, got {self.system!r}")
         _hybrid(self)  # the hybrid's options are checked now, not hours in
+        if self.depth_weights is not None and self.depth == "true":
+            raise ValueError("depth_weights (--depth-weights) sets the depth CNN; with depth 'true' nothing reads it")
         if self.policy_weights is not None and SystemConfig(system=self.system).nominal != "rl":
             raise ValueError(f"policy_weights sets the RL pilot; {self.system} flies none (leave it out)")
         if self.rounds < 0 or self.episodes < 1 or self.val_episodes < 1 or self.batches < 1:

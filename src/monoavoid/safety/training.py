@@ -41,6 +41,7 @@ from monoavoid.weights_io import (
     git_revision,
     load_tensors,
     optimizer_tensors,
+    read_json,
     restore_optimizer,
     save_tensors,
 )
@@ -381,7 +382,7 @@ def depth_of_data(folders: list[str]) -> str | None:
         manifest = Path(folder) / "manifest.json"
         if not manifest.is_file():
             return None
-        saved = json.loads(manifest.read_text())
+        saved = read_json(manifest, "restore it, or collect the folder again")
         config = saved.get("config", {})
         if config.get("depth") != "estimated" or not config.get("depth_weights"):
             return None

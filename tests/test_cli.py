@@ -163,6 +163,11 @@ def test_the_summary_counts_an_error_row_and_averages_over_the_flown_ones():
     summary = _summarise([flown, error], EvaluateConfig(system=SystemConfig("straight", depth="true"), episodes=2), 1.0)
     assert summary["error_rate"] == 0.5 and summary["completion_rate"] == 0.5
     assert summary["activations_per_episode"] == 2.0 and summary["episode_length_mean"] == 200.0
+    crashes = [{k: "0" for k in FIELDS} | {"seed": str(s), "outcome": "collision", "last_controller": who}
+               for s, who in enumerate(["contingency", "nominal", "contingency", ""], start=2)]
+    by_who = _summarise([flown, *crashes], EvaluateConfig(system=SystemConfig("straight", depth="true"), episodes=5),
+                        1.0)["collisions_by_controller"]
+    assert by_who == {"contingency": 2, "nominal": 1, "unknown": 1}  # the last row predates the column
     only_errors = _summarise([error], EvaluateConfig(system=SystemConfig("straight", depth="true"), episodes=1), 1.0)
     assert only_errors["error_rate"] == 1.0 and only_errors["activations_per_episode"] is None
 
@@ -172,7 +177,8 @@ def test_an_evaluation_csv_from_before_the_hand_back_columns_still_resumes(tmp_p
 
     from monoavoid.system.evaluation import FIELDS, REQUIRED_FIELDS, _mean_of_known, read_rows
 
-    assert set(FIELDS) - set(REQUIRED_FIELDS) == {"handback_alarms", "releases", "depth_mae_m", "reused_from"}
+    assert set(FIELDS) - set(REQUIRED_FIELDS) == {"handback_alarms", "releases", "depth_mae_m", "reused_from",
+                                                  "shield_steps", "last_controller"}
     path = tmp_path / "old.csv"
     with open(path, "w", newline="") as handle:
         writer = csv.DictWriter(handle, REQUIRED_FIELDS)  # the header an older release wrote

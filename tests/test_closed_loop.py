@@ -306,3 +306,14 @@ def test_frames_of_unknown_label_are_kept_for_history_but_never_trained_or_score
                                                       eval_every=100, labels="failure", counterfactual=True,
                                                       history=(10,)))
     assert two_frames["data"]["unlabelled_frames"] == 200
+
+
+def test_a_hybrid_with_a_shield_is_refused_as_a_data_collector():
+    """A shield step flies another action than the pilot's with no hand-over: its label is not the pilot's."""
+    from monoavoid.system.closed_loop import fly_hybrid_and_record
+
+    class Shielded:
+        shield = "first"
+
+    with pytest.raises(ValueError, match="shield off"):
+        fly_hybrid_and_record(None, Shielded(), seed=0, key="depth")

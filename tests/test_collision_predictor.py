@@ -466,3 +466,59 @@ def test_a_threshold_folded_into_the_exported_network_alarms_where_the_trained_o
     assert (p >= 0.8).any() and ((p >= 0.5) & (p < 0.8)).any()  # both sides of the fold were tried
     with pytest.raises(ValueError, match="alarm_at"):
         export_collision_weights(tmp_path / "run", tmp_path / "bad.safetensors", alarm_at=1.0)
+
+
+def test_an_exploring_pilot_flies_random_paper_actions_on_a_seeded_fraction_of_steps():
+    from monoavoid.sim.actions import PaperAction, nearest_paper_action
+    from monoavoid.sim.pilots import StraightPilot
+    from monoavoid.system.collect_collision import ExploringPilot
+
+    def fly(seed):
+        pilot = ExploringPilot(StraightPilot(), explore=0.25)
+        pilot.reset(seed)
+        return [nearest_paper_action(pilot.act({})) for _ in range(400)], pilot.explored
+
+    actions, explored = fly(5)
+    assert (actions, explored) == fly(5) and actions != fly(6)[0]  # seeded by the course seed
+    assert 0.2 < np.mean(explored) < 0.3
+    assert all(a == PaperAction.FORWARD for a, e in zip(actions, explored, strict=True) if not e)  # the pilot's own
+    random = [a for a, e in zip(actions, explored, strict=True) if e]
+    assert set(random) == set(PaperAction)  # every action, the pilot's included
+
+
+def test_exploration_is_checked_and_kept_in_the_manifest(tmp_path):
+    from monoavoid.system.collect_collision import CollectCollisionConfig
+
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="explore"):
+            CollectCollisionConfig(pilot="straight", explore=bad, out_dir=str(tmp_path))
+    with pytest.raises(ValueError, match="explore is for the pilot flying alone"):
+        CollectCollisionConfig(hybrid="expert-only", explore=0.1, out_dir=str(tmp_path))
+
+
+@pytest.mark.slow
+def test_an_exploring_collection_stores_what_was_flown_and_refuses_another_fraction(tmp_path):
+    from monoavoid.safety.data import load_collision_data
+    from monoavoid.system.collect_collision import CollectCollisionConfig, collect_collision
+
+    config = CollectCollisionConfig(pilot="straight", episodes=2, seed=0, out_dir=str(tmp_path), depth="true",
+                                    workers=1, episodes_per_shard=1, explore=0.3)
+    collect_collision(config)
+    data = load_collision_data(tmp_path)
+    explored = np.concatenate([np.load(s)["explored"] for s in sorted(tmp_path.glob("shard_*.npz"))])
+    assert explored.shape == data.actions.shape and 0.1 < explored.mean() < 0.5
+    assert set(data.actions[~explored].tolist()) == {1} and set(data.actions[explored].tolist()) - {1}
+    with pytest.raises(ValueError, match="explore"):
+        collect_collision(CollectCollisionConfig(**{**config.__dict__, "explore": 0.1}))
+
+
+def test_the_explore_flag_reaches_the_collection(monkeypatch, tmp_path):
+    from monoavoid import cli
+    from monoavoid.system import collect_collision as module
+
+    seen = {}
+    monkeypatch.setattr(module, "collect_collision", lambda config, progress=None: seen.setdefault("c", config) and {
+        "episodes": 0, "frames": 0, "collisions": 0, "positive_frames": 0})
+    cli.main(["collect-collision", "--pilot", "straight", "--explore", "0.2", "--episodes", "1", "--out",
+              str(tmp_path)])
+    assert seen["c"].explore == 0.2

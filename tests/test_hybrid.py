@@ -196,3 +196,140 @@ def test_an_exported_predictor_names_the_depth_cnn_its_data_was_collected_on(tmp
     assert depth_of_data([folder("unnamed", depth="estimated", depth_weights=None)]) is None
     assert depth_of_data([folder("true", depth="true", depth_weights=None)]) is None
     assert depth_of_data([str(tmp_path / "missing")]) is None
+
+
+class RatingPredictor(ScriptedPredictor):
+    """Scripted P(failure) of the intended action, and a fixed rating of the four paper actions."""
+
+    def __init__(self, probabilities, ratings):
+        super().__init__(probabilities)
+        self.ratings = np.asarray(ratings, float)
+
+    def action_probabilities(self):
+        return self.ratings
+
+
+def test_the_shield_flies_the_safest_paper_action_for_one_step_then_asks_again():
+    from monoavoid.sim.actions import PaperAction, nearest_paper_action
+
+    predictor = RatingPredictor([0.9, 0.1], ratings=[0.3, 0.9, 0.05, 0.4])  # RIGHT is rated safest
+    contingency = TwoStepContingency()
+    pilot = HybridPilot(Nominal(), predictor, contingency, threshold=0.5, shield="first")
+    flown = [pilot.act({}) for _ in range(2)]
+    assert pilot.log.controller == ["shield", "nominal"] and pilot.log.shield_steps == 1
+    assert nearest_paper_action(flown[0]) == PaperAction.RIGHT and np.allclose(flown[1], [0.75, 0, 0])
+    assert pilot.log.activations == 0 and contingency.starts == 0  # nothing handed over
+    assert pilot.log.probability == [pytest.approx(0.9), pytest.approx(0.1)]  # the alarm it answered
+
+
+def test_shield_first_hands_over_when_every_action_alarms_and_only_never_does():
+    from monoavoid.sim.actions import PaperAction, nearest_paper_action
+
+    everything_alarms = [0.8, 0.9, 0.7, 0.6]
+    first = HybridPilot(Nominal(), RatingPredictor([0.9], everything_alarms), TwoStepContingency(), shield="first")
+    first.act({})
+    assert first.log.controller == ["contingency"] and first.log.activations == 1
+    only = HybridPilot(Nominal(), RatingPredictor([0.9], everything_alarms), TwoStepContingency(), shield="only")
+    action = only.act({})
+    assert only.log.controller == ["shield"] and only.log.activations == 0
+    assert nearest_paper_action(action) == PaperAction.REVERSE  # the lowest, though it alarms
+    steer = HybridPilot(Nominal(), RatingPredictor([0.9, 0.9], [0.3, 0.6, 0.1, 0.0]), TwoStepContingency(),
+                        threshold=0.5, shield="steer")
+    assert nearest_paper_action(steer.act({})) == PaperAction.RIGHT  # REVERSE, rated lower, is not its to choose
+    never_back = HybridPilot(Nominal(), RatingPredictor([0.9], [0.7, 0.8, 0.6, 0.0]), TwoStepContingency(),
+                             shield="steer")
+    never_back.act({})
+    assert never_back.log.controller == ["contingency"]  # left, forward and right all alarm: hand over
+    nan = HybridPilot(Nominal(), RatingPredictor([0.9], [np.nan] * 4), TwoStepContingency(), shield="only")
+    nan.act({})
+    assert nan.log.controller == ["contingency"]  # no rating to trust: the fail-safe hand-over
+
+
+def test_the_shield_is_checked_where_it_is_set():
+    from monoavoid.system.systems import SystemConfig
+
+    with pytest.raises(ValueError, match="shield must be one of"):
+        HybridPilot(Nominal(), RatingPredictor([], [0] * 4), TwoStepContingency(), shield="sometimes")
+    with pytest.raises(ValueError, match="rates every action"):
+        HybridPilot(Nominal(), ScriptedPredictor([]), TwoStepContingency(), shield="first")
+    with pytest.raises(ValueError, match="rl flies alone"):
+        SystemConfig(system="rl", shield="first")
+    with pytest.raises(ValueError, match="corridor trigger rates none"):
+        SystemConfig(system="hybrid-expert", trigger="corridor", shield="only")
+    with pytest.raises(ValueError, match="shield must be one of"):
+        SystemConfig(system="hybrid-expert", shield="on")
+
+
+def test_the_learned_predictor_rates_every_action_on_the_step_it_was_asked_about():
+    """`action_probabilities` is `probability` for each paper action on the same input, no frame pushed again."""
+    from monoavoid.safety.predictor import LearnedPredictor
+    from monoavoid.sim.actions import PaperAction, paper_action_to_velocity, velocity_action
+
+    rng = np.random.default_rng(3)
+    kinematics = np.zeros(16, np.float32)
+    kinematics[0], kinematics[3] = 0.4, 3.0  # p_y, forward speed
+    obs = {"depth_estimate": rng.uniform(2.0, 20.0, (9, 16)).astype(np.float32), "kinematics": kinematics,
+           "track_half_width": np.array([4.0], np.float32)}
+    predictor = LearnedPredictor("collision_mix")
+    with pytest.raises(RuntimeError):
+        predictor.action_probabilities()
+    singles = []
+    for action in PaperAction:
+        predictor.reset()
+        singles.append(predictor.probability(obs, velocity_action(*paper_action_to_velocity(action))))
+    rated = predictor.action_probabilities()
+    assert rated.shape == (4,) and np.allclose(rated, singles, atol=1e-6)
+    assert np.ptp(rated) > 1e-4  # the actions are rated apart, so the match above is not of four equal numbers
+
+
+class SequenceRater(ScriptedPredictor):
+    """Scripted P(failure) of the intended action, and a scripted rating of the four actions per alarm."""
+
+    def __init__(self, probabilities, ratings):
+        super().__init__(probabilities)
+        self.ratings = [np.asarray(r, float) for r in ratings]
+
+    def action_probabilities(self):
+        return self.ratings.pop(0)
+
+
+def test_a_shield_step_is_not_a_guard_restart_and_does_not_feed_the_hand_back_cap():
+    everything_alarms, right_is_safe = [0.8, 0.9, 0.7, 0.6], [0.8, 0.9, 0.1, 0.6]
+    predictor = SequenceRater([0.9, 0.9, 0.1, 0.1, 0.1, 0.9, 0.9],
+                              [everything_alarms, right_is_safe, everything_alarms, everything_alarms])
+    pilot = HybridPilot(Nominal(), predictor, TwoStepContingency(), handback_cap=1, shield="first")
+    for _ in range(9):
+        pilot.act({})
+    # Hand-over, the shield at the hand-back, three quiet steps, hand-over, and at its hand-back the first alarm
+    # of a new run: a guard restart, not a release (the shield's alarm is not a restart of the option).
+    assert pilot.log.controller == (["contingency"] * 2 + ["shield"] + ["nominal"] * 3 + ["contingency"] * 3)
+    assert pilot.log.handback_alarms == 1 and pilot.log.releases == 0 and pilot.log.activations == 3
+
+
+def test_the_shield_setting_reaches_the_hybrid_from_the_command_line_and_the_api():
+    import argparse
+
+    from monoavoid.cli import _add_system_flags, _system_config
+    from monoavoid.system.systems import make_system
+
+    parser = argparse.ArgumentParser()
+    _add_system_flags(parser)
+    config = _system_config(parser.parse_args(["--system", "hybrid-expert", "--shield", "steer"]))
+    assert config.shield == "steer"
+    env, pilot = make_system(config)
+    env.close()
+    assert pilot.shield == "steer"
+
+
+def test_hybrid_expert_flies_the_shield_by_default_and_older_settings_read_as_without_one():
+    from dataclasses import asdict
+
+    from monoavoid.system.systems import RECORDED_SINCE, SystemConfig
+
+    assert SystemConfig(system="hybrid-expert").shield == "first"  # chosen by docs/safety.md's rule
+    assert SystemConfig(system="hybrid-expert", shield="off").shield == "off"
+    assert SystemConfig(system="hybrid-expert", trigger="corridor").shield == "off"  # nothing to rate actions
+    for system in ("hybrid-astar", "expert-only", "astar-only", "rl", "straight", "dodge"):
+        assert SystemConfig(system=system).shield == "off"
+    old = {k: v for k, v in asdict(SystemConfig(system="hybrid-expert")).items() if k != "shield"}
+    assert {**asdict(SystemConfig()), **RECORDED_SINCE, **old}["shield"] == "off"  # what flew it then

@@ -19,6 +19,16 @@ def test_straight_pilot_hits_a_car_on_the_centre_line(env):
     # It stops at the first car's rear bumper (one drone radius short of it), never past it.
     assert car.x_m - car.spec.length_m / 2 - 0.6 < row["final_x_m"] < car.x_m - car.spec.length_m / 2
     assert row["xy"].shape == (row["steps"] + 1, 2) and row["controllers"] == ["nominal"] * row["steps"]
+    assert row["last_controller"] == "nominal" and row["shield_steps"] == 0
+
+
+def test_the_row_says_who_flew_into_the_car_and_shield_steps_count_as_nominal(env):
+    class Shielded(StraightPilot):
+        controller = "shield"  # as a hybrid whose shield flies every step
+
+    row = rollout(env, Shielded(), seed=0, options={"car_lateral_m": [0, 3.5, -3.5, 3.5, -3.5, 3.5]})
+    assert row["outcome"] == "collision" and row["last_controller"] == "shield"
+    assert row["nominal_steps"] == row["steps"] and row["contingency_steps"] == 0  # the timeout counts them
 
 
 def test_straight_pilot_completes_a_clear_centre_line(env):

@@ -47,10 +47,10 @@ DEFAULTS = " (defaults)"
 paper-course networks and the improved expert (`PAPER_COURSE`), the defaults when those pins were recorded, so
 they hold on every CPU kind they were recorded on."""
 PAPER_COURSE = {"rl": {"policy_weights": "policy"}, "hybrid-astar": {"policy_weights": "policy"},
-                "hybrid-expert": {"policy_weights": "policy", "expert": "improved"},
+                "hybrid-expert": {"policy_weights": "policy", "expert": "improved", "shield": "off"},
                 "expert-only": {"expert": "improved", "depth_weights": "depth"}}
-"""The settings the defaults moved from on 2026-12-18 (expert-only's depth CNN on 2026-12-22), per system whose
-defaults moved."""
+"""The settings the defaults moved from on 2026-12-18 (expert-only's depth CNN and hybrid-expert's shield on
+2026-12-22), per system whose defaults moved."""
 
 
 def _fly(name: str, seed: int) -> dict:
@@ -116,6 +116,7 @@ def test_the_paper_course_pins_fly_what_the_defaults_were():
         assert config.expert == "improved" or system in ("rl", "hybrid-astar")
         if system != "rl":
             assert predictor_for(config) == ("collision_rl" if config.nominal == "rl" else "collision_straight")
+            assert config.shield == "off"  # the paper's switch: every alarm hands over
 
 
 if __name__ == "__main__":

@@ -205,3 +205,21 @@ def test_a_snapshot_without_git_declares_its_revision(tmp_path, monkeypatch):
     assert git_revision() == "test"
     source = _source(tmp_path, system="hybrid-expert")  # flown by revision "test"
     assert sorted(_rows(source, _settings(system="hybrid-expert"), SEEDS)) == [11, 12, 13]
+
+
+def test_a_row_the_shield_flew_in_is_not_the_pilot_s_flight(tmp_path):
+    """A shield step changes the flight without a hand-over: such rows are not taken, by a target with or
+    without a shield; a source without one, where nothing handed over, never alarmed, so a shield target takes it."""
+    plain = _source(tmp_path, "plain", system="hybrid-expert")
+    assert sorted(_rows(plain, _settings(system="hybrid-expert", shield="first"), SEEDS)) == [11, 13]
+    shielded = _source(tmp_path, "shielded", handovers=(0, 0, 0), system="hybrid-expert", shield="first")
+    with open(shielded) as handle:
+        rows = list(csv.DictReader(handle))
+    rows[0]["shield_steps"] = "3"  # seed 11: the shield flew three steps, nothing handed over
+    with open(shielded, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+    for target in (_settings(system="hybrid-expert"), _settings(system="rl"),
+                   _settings(system="hybrid-expert", shield="only")):
+        assert sorted(_rows(shielded, target, SEEDS)) == [12, 13]

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import monoavoid  # sets MUJOCO_GL before anything imports mujoco
 from monoavoid.contingency.expert import canonical_expert
-from monoavoid.system.systems import ASTARS, DEPTHS, EXPERTS, SYSTEMS, TRIGGERS
+from monoavoid.system.systems import ASTARS, DEPTHS, EXPERTS, SHIELDS, SYSTEMS, TRIGGERS
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -203,7 +203,7 @@ def _collect_collision(args: argparse.Namespace) -> int:
                                     depth_weights=args.depth_weights, course=args.course, backend=args.backend,
                                     address=args.address, hybrid=args.system, collision_weights=args.collision_weights,
                                     counterfactual=args.counterfactual, label_every=args.label_every,
-                                    **_hybrid_options(args))
+                                    explore=args.explore, **_hybrid_options(args))
     with tqdm(unit="shard", desc="collect-collision") as bar:
         def progress(done: int, total: int) -> None:
             bar.total = total
@@ -431,6 +431,11 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
                         help="Rainbow weights for rl and the hybrids (name or path; default: shipped)")
     parser.add_argument("--collision-weights", help="collision predictor weights (name or path; default: the one "
                                                     "trained beside the nominal pilot, named by its sidecar)")
+    parser.add_argument("--shield", choices=list(SHIELDS), default=None,
+                        help="hybrids: at an alarm, fly the paper action the predictor rates safest for one step "
+                             "if it does not alarm, else hand over (first; steer: the same among left, forward and "
+                             "right), or fly it always and never hand over (only), or off; default: first for "
+                             "hybrid-expert, off for the others")
 
 
 def _expert_spec(spec: str) -> str:
@@ -471,7 +476,7 @@ def _system_config(args: argparse.Namespace):
     config = SystemConfig(system=args.system, depth=args.depth, trigger=args.trigger,
                           trigger_range_m=args.trigger_range, depth_weights=args.depth_weights,
                           policy_weights=args.policy_weights, collision_weights=args.collision_weights,
-                          course=args.course, **_hybrid_options(args))
+                          course=args.course, shield=args.shield, **_hybrid_options(args))
     ignored = ignored_settings(config)
     if ignored:  # refused here; the Python API warns (`make_system`)
         raise ValueError(ignored[0])
@@ -782,6 +787,9 @@ def _add_collision_commands(sub) -> None:
     collect.add_argument("--counterfactual", action="store_true",
                          help="--system: also label the steps a hand-over censors by flying the pilot from a "
                               "snapshot of the simulator")
+    collect.add_argument("--explore", type=float, default=0.0, metavar="P",
+                         help="the pilot alone: fly a uniformly random paper action on a fraction P of the steps, so "
+                              "the data shows what the other actions lead to (default 0: the pilot's own)")
     _add_label_every_flag(collect)
     _add_course_flag(collect)
     _add_hybrid_flags(collect)

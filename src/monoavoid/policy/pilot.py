@@ -10,7 +10,7 @@ import torch
 from monoavoid.features import check_policy_inputs, policy_features
 from monoavoid.policy.network import RainbowNet
 from monoavoid.registry import load_weights
-from monoavoid.sim.actions import paper_action_to_velocity, velocity_action
+from monoavoid.sim.actions import paper_velocity_action
 from monoavoid.weights_io import WeightsError
 
 TRAIN_COMMAND = ("monoavoid train-policy --depth true|estimated --penalty-schedule 20:300000,30:100000,40:100000 "
@@ -53,4 +53,4 @@ class RLPilot:
         return int(np.argmax(self.expected_returns(obs)))
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        return velocity_action(*paper_action_to_velocity(self.paper_action(obs)))
+        return paper_velocity_action(self.paper_action(obs))

@@ -10,7 +10,7 @@ import torch
 from monoavoid.features import policy_features
 from monoavoid.registry import load_weights
 from monoavoid.safety.history import FrameHistory
-from monoavoid.safety.network import AnyCollisionNet, CollisionEnsemble, CollisionNet
+from monoavoid.safety.network import ACTIONS, AnyCollisionNet, CollisionEnsemble, CollisionNet
 from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.weights_io import WeightsError
 
@@ -57,3 +57,9 @@ class LearnedPredictor:
         features = torch.from_numpy(self.frames.stacked())[None]
         index = torch.tensor([nearest_paper_action(action)])
         return float(self.net.collision_probability(features, index)[0])
+
+    def action_probabilities(self) -> np.ndarray:
+        """P(failure) of every paper action (index order) on the input of this step's `probability` call, for a
+        shield (`HybridPilot(shield=...)`): the frames are not pushed again (RuntimeError before any step)."""
+        features = torch.from_numpy(self.frames.stacked())[None].expand(ACTIONS, -1)
+        return self.net.collision_probability(features, torch.arange(ACTIONS)).numpy().astype(np.float64)

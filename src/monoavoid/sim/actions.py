@@ -68,6 +68,11 @@ def velocity_action(forward_mps: float, lateral_mps: float = 0.0, yaw_rate_rps: 
     return np.clip(action, -1.0, 1.0).astype(np.float32)
 
 
+def paper_velocity_action(action: int | np.integer) -> np.ndarray:
+    """The velocity env's normalised action for a paper action: what a pilot choosing paper actions flies."""
+    return velocity_action(*paper_action_to_velocity(action))
+
+
 def action_to_velocity(action: np.ndarray) -> np.ndarray:
     """Body-frame command (forward m/s, lateral m/s, yaw rate rad/s), float32 (3,), of a normalised action."""
     return (np.asarray(action, np.float32) * VELOCITY_SCALE).astype(np.float32)

@@ -2,7 +2,7 @@
 the demo, the training's greedy evaluations, the tests).
 
 A pilot is anything with `reset(seed)` and `act(obs) -> action`. A pilot that hands control to somebody else
-(the hybrid) says who chose each action in its `controller` attribute ("nominal" or "contingency"); rollout
+(the hybrid) says who chose each action in its `controller` attribute ("nominal", "shield" or "contingency"); rollout
 marks contingency steps on the env before stepping, so that they do not count towards the env's nominal-step
 timeout (docs/DESIGN.md: the paper's expert-only episodes outlast its step limit). Callers never do that
 bookkeeping themselves.
@@ -43,7 +43,9 @@ def rollout(env: Any, pilot: Pilot, seed: int, *, record: bool = False, on_step:
     """Reset `env` with course `seed` (and `options`), fly `pilot` until the episode ends, return its row.
 
     The row: seed, outcome ("completed", "collision", "out_of_bounds", "timeout"), steps (total 10 Hz steps),
-    nominal_steps, contingency_steps, activations (hand-overs, for a hybrid pilot), final_x_m, collision_with
+    nominal_steps, contingency_steps, activations (hand-overs, for a hybrid pilot), handback_alarms, releases,
+    shield_steps (steps a hybrid's shield flew instead of the pilot), last_controller (who flew the step the
+    episode ended on: the one who crashed, for a collision), final_x_m, collision_with
     ("" unless a collision), collided_after_contingency (0/1), total_reward, wall_s. With `record`, also xy
     (steps + 1, 2) world metres, controllers (steps,) and cars (each obstacle's (4, 2) footprint: the cars,
     then the props at their start).
@@ -54,6 +56,7 @@ def rollout(env: Any, pilot: Pilot, seed: int, *, record: bool = False, on_step:
     pilot.reset(seed)
     xy = [(info["x_m"], info["y_m"])]
     controllers: list[str] = []
+    controller = NOMINAL
     contingency_steps = 0
     total_reward = 0.0
     while True:
@@ -80,9 +83,11 @@ def rollout(env: Any, pilot: Pilot, seed: int, *, record: bool = False, on_step:
         "activations": int(getattr(pilot, "activations", 0)),
         "handback_alarms": int(getattr(getattr(pilot, "log", None), "handback_alarms", 0)),
         "releases": int(getattr(getattr(pilot, "log", None), "releases", 0)),
+        "shield_steps": int(getattr(getattr(pilot, "log", None), "shield_steps", 0)),
         "final_x_m": round(info["x_m"], 3),
         "collision_with": info.get("collision_with") or "",
         "collided_after_contingency": int(info["outcome"] == "collision" and contingency_steps > 0),
+        "last_controller": controller,
         "total_reward": total_reward,
         "wall_s": round(time.perf_counter() - start, 3),
     }

@@ -18,7 +18,7 @@ from typing import Any, cast
 import gymnasium as gym
 import numpy as np
 
-from monoavoid.sim.actions import PaperAction, paper_action_to_velocity, velocity_action
+from monoavoid.sim.actions import PaperAction, paper_velocity_action
 
 DepthEstimator = Callable[[np.ndarray], np.ndarray]
 
@@ -45,7 +45,7 @@ class PaperActions(gym.ActionWrapper):
         self.action_space = gym.spaces.Discrete(len(PaperAction))
 
     def action(self, action: Any) -> np.ndarray:
-        return velocity_action(*paper_action_to_velocity(action))
+        return paper_velocity_action(action)
 
 
 def depth_key(depth: str) -> str:

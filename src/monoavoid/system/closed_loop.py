@@ -67,6 +67,11 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
     per episode `outcome` and `cf_env_steps` (what the labels cost)."""
     if label_every < 1:
         raise ValueError(f"label_every must be >= 1 (1: label every censored step), got {label_every}")
+    if getattr(hybrid, "shield", "off") != "off":
+        # A shield step flies another action than the pilot's without a hand-over: its observed label would be
+        # stored as the pilot's. Not collected until such steps are censored like the contingency's.
+        raise ValueError(f"the safety layer's data is collected with the shield off (this hybrid's is "
+                         f"{hybrid.shield!r}); build the hybrid with shield='off'")
     base = env.unwrapped
     nominal = hybrid.nominal
     features: list[np.ndarray] = []

@@ -5,12 +5,17 @@ saw, the paper action it chose and whether that step ended in a collision (forma
 Shards of `episodes_per_shard` consecutive course seeds are written atomically by spawned workers, each of which
 builds its env and pilot once (`make_system`) and flies its episodes through `rollout`; a rerun with the same
 settings skips shards already on disk, so an interrupted collection resumes.
+
+`--explore P` (the pilot alone) replaces the pilot's action by a uniformly random paper action on a fraction P of
+the steps (`ExploringPilot`), so that the data shows what the actions the pilot would not have chosen lead to:
+a shield's ratings of them (docs/safety.md, "A shield before the expert") are otherwise extrapolation.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -22,7 +27,7 @@ import numpy as np
 from monoavoid.features import feature_vector
 from monoavoid.registry import DEFAULT_POLICY, weights_path
 from monoavoid.safety.data import load_collision_data, shard_name, shard_ok, track_half_width_of
-from monoavoid.sim.actions import nearest_paper_action
+from monoavoid.sim.actions import PaperAction, nearest_paper_action, paper_velocity_action
 from monoavoid.sim.courses import course_path, course_values
 from monoavoid.sim.rollout import rollout
 from monoavoid.sim.wrappers import depth_key
@@ -82,6 +87,9 @@ class CollectCollisionConfig(HybridOptions):
     """With counterfactual labels: of each activation's contingency-flown steps, fly every k-th only (the first
     always; the steps before a hand-over share its flight anyway); the others are left out of training
     (system/closed_loop.py)."""
+    explore: float = 0.0
+    """The pilot alone: the fraction of steps on which a uniformly random paper action replaces the pilot's
+    (`ExploringPilot`, drawn from the course seed); 0: the pilot's own actions, the paper's data."""
 
     def __post_init__(self) -> None:
         check_backend(self.backend, self.address)
@@ -103,6 +111,11 @@ class CollectCollisionConfig(HybridOptions):
         if self.label_every < 1 or (self.label_every > 1 and not self.counterfactual):
             raise ValueError(f"label_every (every k-th contingency step of an activation flown) must be >= 1 and "
                              f"needs counterfactual labels (--counterfactual), got {self.label_every}")
+        if not (math.isfinite(self.explore) and 0.0 <= self.explore < 1.0):
+            raise ValueError(f"explore (the fraction of steps flown by a random action) must lie in [0, 1), got "
+                             f"{self.explore}")
+        if self.explore and self.hybrid is not None:
+            raise ValueError("explore is for the pilot flying alone; a hybrid's data (--system) is its own flights")
         if self.hybrid is not None:
             _ = self.system  # the hybrid's options are checked here, before any folder is made
 
@@ -112,13 +125,43 @@ class CollectCollisionConfig(HybridOptions):
         if self.hybrid is not None:
             return SystemConfig(system=self.hybrid, depth=self.depth, policy_weights=self.policy_weights,
                                 depth_weights=self.depth_weights, collision_weights=self.collision_weights,
-                                course=self.course, **self.hybrid_options())
+                                course=self.course, shield="off", **self.hybrid_options())  # closed_loop labels none
         return SystemConfig(system=self.pilot, depth=self.depth, policy_weights=self.policy_weights,
                             depth_weights=self.depth_weights, course=self.course)
 
 
+EXPLORE_STREAM = 73_011
+"""The exploration draws' own random stream beside the course seed (which also draws the course)."""
+
+
+class ExploringPilot:
+    """`pilot`, with a uniformly random paper action in place of its own on a fraction `explore` of the steps,
+    drawn from the course seed (a collection is reproducible). The pilot is asked every step, so a pilot that
+    remembers earlier frames sees each one; `explored` says, per step of the episode, which were random."""
+
+    def __init__(self, pilot: Any, explore: float) -> None:
+        self.pilot = pilot
+        self.explore = explore
+        self.rng = np.random.default_rng(EXPLORE_STREAM)
+        self.explored: list[bool] = []
+
+    def reset(self, seed: int | None = None) -> None:
+        self.pilot.reset(seed)
+        self.rng = np.random.default_rng([EXPLORE_STREAM, 0 if seed is None else seed])
+        self.explored = []
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        action = self.pilot.act(obs)
+        explored = bool(self.rng.random() < self.explore)
+        self.explored.append(explored)
+        if explored:
+            return paper_velocity_action(int(self.rng.integers(len(PaperAction))))
+        return action
+
+
 def fly_and_record(env: Any, pilot: Any, seed: int, key: str) -> dict[str, np.ndarray]:
-    """One episode of `pilot` on course `seed`: per-step features, actions and collision flags."""
+    """One episode of `pilot` on course `seed`: per-step features, actions flown, collision flags and (0 unless
+    `pilot` is an ExploringPilot) which actions were random."""
     features, actions, half_widths = [], [], []
 
     def record(obs: dict[str, np.ndarray], action: np.ndarray, controller: str) -> None:
@@ -128,17 +171,20 @@ def fly_and_record(env: Any, pilot: Any, seed: int, key: str) -> dict[str, np.nd
 
     row = rollout(env, pilot, seed, on_step=record)
     n = len(actions)
+    explored = np.asarray(getattr(pilot, "explored", np.zeros(n, bool)), bool)
     collided = np.zeros(n, bool)
     collided[-1] = row["outcome"] == "collision"
     return {"features": np.asarray(features, np.float32), "actions": np.asarray(actions, np.int8),
             "track_half_width": np.asarray(half_widths, np.float32), "collided": collided,
             "episode": np.full(n, seed, np.int64), "step": np.arange(n, dtype=np.int32),
-            "outcome": np.array([row["outcome"]])}
+            "explored": explored, "outcome": np.array([row["outcome"]])}
 
 
 def _build(config: CollectCollisionConfig) -> tuple[Any, Any, CollectCollisionConfig]:
     """A worker's state (`workers.run_tasks`): the pilot alone and its env, built once."""
     env, pilot = make_system(config.system)
+    if config.explore:
+        pilot = ExploringPilot(pilot, config.explore)
     return env, pilot, config
 
 
@@ -194,7 +240,8 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
         previous = read_json(path, "restore it, or collect into a new folder")
         previous.setdefault("config", {}).setdefault("course", "paper")  # older folders flew the paper's course
         for key, before in (("hybrid", None), ("collision_weights", None), ("counterfactual", False),
-                            ("label_every", 1), *{**HybridOptions().hybrid_options(), **RECORDED_SINCE}.items()):
+                            ("label_every", 1), ("explore", 0.0),
+                            *{**HybridOptions().hybrid_options(), **RECORDED_SINCE}.items()):
             previous["config"].setdefault(key, before)  # older folders: the pilot alone, a hybrid at its defaults
         # The hybrid's options are compared only where a hybrid flew and reads them (a pilot-alone folder recorded
         # the expert default of its day, and flew no expert).
@@ -204,7 +251,7 @@ def _check_manifest(out: Path, config: CollectCollisionConfig) -> None:
         if previous.get("weights_sha256") is not None:
             unused |= {f"{role}_weights" for role in WEIGHTS_ROLES}
         for key in ("pilot", "seed", "depth", "episodes_per_shard", "policy_weights", "depth_weights", "course",
-                    "hybrid", "collision_weights", "counterfactual", "label_every", *HYBRID_OPTIONS):
+                    "hybrid", "collision_weights", "counterfactual", "label_every", "explore", *HYBRID_OPTIONS):
             if key not in unused and previous["config"].get(key) != wanted["config"][key]:
                 raise ValueError(f"{out} was collected with {key}={previous['config'].get(key)!r}, not "
                                  f"{wanted['config'][key]!r}; resume with the same settings or collect into a new "

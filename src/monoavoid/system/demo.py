@@ -44,6 +44,9 @@ class DemoResult:
     summary: Path
 
 
+_CONTROLLER_RGB = {"contingency": (255, 170, 40), "shield": (120, 230, 120)}  # else the nominal pilot's
+
+
 def _depth_panel(depth: np.ndarray, max_depth_m: float) -> np.ndarray:
     """9x16 metres -> (288, 512, 3) uint8, nearest-neighbour blocks, dark = near (as the paper's Figure 2)."""
     grey = (np.clip(depth / max_depth_m, 0, 1) * 255).astype(np.uint8)
@@ -80,7 +83,7 @@ def run_demo(config: DemoConfig) -> DemoResult:
         p = hybrid.probability[-1] if hybrid is not None and hybrid.probability else float("nan")
         view = env.render()  # (288, 1024, 3): camera x2 | chase
         camera = _label(view[:, :512].copy(), [
-            (f"in control: {controller}", (255, 170, 40) if controller == "contingency" else (120, 230, 255)),
+            (f"in control: {controller}", _CONTROLLER_RGB.get(controller, (120, 230, 255))),
             (f"P(collision) {p:.2f}" if np.isfinite(p) else "P(collision) -", (255, 255, 255)),
             (f"x {unwrapped.data.qpos[0]:5.1f} m  y {unwrapped.data.qpos[1]:+.2f} m", (255, 255, 255)),
         ])

@@ -45,7 +45,7 @@ log = logging.getLogger(__name__)
 REQUIRED_FIELDS = ["seed", "outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m",
                    "collision_with", "collided_after_contingency", "wall_s", "error"]
 # Added later: a CSV written before them still resumes (its rows read them as empty).
-LATER_FIELDS = ["handback_alarms", "releases", "depth_mae_m", "reused_from"]
+LATER_FIELDS = ["handback_alarms", "releases", "depth_mae_m", "reused_from", "shield_steps", "last_controller"]
 FIELDS = REQUIRED_FIELDS + LATER_FIELDS
 
 
@@ -61,8 +61,8 @@ class EvaluateConfig:
     address: str | None = None
     """--backend ray: the cluster to join (None: start a local Ray)."""
     reuse: tuple[str, ...] = ()
-    """CSVs of other evaluations whose episodes with no hand-over are this one's flights (`system.reuse`): taken,
-    not flown. Not a setting of the rows (a reused row is the flight these settings fly)."""
+    """CSVs of other evaluations whose episodes with no hand-over or shield step are this one's flights
+    (`system.reuse`): taken, not flown. Not a setting of the rows (a reused row is the flight these settings fly)."""
 
     def __post_init__(self) -> None:
         check_backend(self.backend, self.address)
@@ -133,6 +133,16 @@ def read_rows(path: Path, seeds: set[int] | None = None) -> dict[int, dict]:
     return rows
 
 
+def _collisions_by_controller(rows: list[dict]) -> dict[str, int]:
+    """{who flew the step: collisions}, from each row's last_controller ("unknown" where a row predates it)."""
+    counts: dict[str, int] = {}
+    for row in rows:
+        if row["outcome"] == "collision":
+            who = row.get("last_controller") or "unknown"
+            counts[who] = counts.get(who, 0) + 1
+    return counts
+
+
 def _mean_of_known(rows: list[dict], field: str) -> float | None:
     """The mean of a later-added column over the rows that have it (None if none do)."""
     known = [float(r[field]) for r in rows if r.get(field) not in (None, "")]
@@ -169,6 +179,8 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
         "activations_per_episode": float(activations.mean()) if flown else None,
         "handback_alarms_per_episode": _mean_of_known(flown, "handback_alarms"),
         "releases_per_episode": _mean_of_known(flown, "releases"),
+        "shield_steps_per_episode": _mean_of_known(flown, "shield_steps"),
+        "collisions_by_controller": _collisions_by_controller(flown),
         "depth_mae_m": _mean_of_known(flown, "depth_mae_m"),
         "reused_episodes": sum(bool(r.get("reused_from")) for r in rows),
         "reused_from": sorted({r["reused_from"] for r in rows if r.get("reused_from")}),
@@ -185,10 +197,14 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
             "handback_alarms": "activations that began the step after a hand-back: the hand-back guard firing "
                                "(a released alarm, --handback-cap, is not one)",
             "releases": "times the hand-back cap let the nominal pilot fly unchecked (--handback-cap)",
+            "shield_steps": "steps the shield flew the paper action the predictor rated safest instead of the "
+                            "pilot's (--shield)",
             "depth_mae_m": "the depth CNN's mean absolute error (m) over the 9x16 cells of the frames flown, "
                            "mean over episodes (None on true depth)",
-            "reused_episodes": "episodes with no hand-over taken from another evaluation's CSV (--reuse): the same "
-                               "flights, not flown again (monoavoid.system.reuse)",
+            "collisions_by_controller": "collisions counted by who flew the step they happened on (nominal, "
+                                        "shield, contingency; unknown for rows from before it was kept)",
+            "reused_episodes": "episodes with no hand-over or shield step taken from another evaluation's CSV "
+                               "(--reuse): the same flights, not flown again (monoavoid.system.reuse)",
             "reused_from": "the CSVs that flew the reused episodes (each row's reused_from column)",
         },
     }
@@ -298,7 +314,7 @@ def _reused(config: EvaluateConfig, seeds: list[int]) -> tuple[dict[int, dict], 
     for source in config.reuse:
         rows, flown_by = reusable_rows(source, wanted, set(seeds) - set(reused))
         if rows:
-            log.info("%s: %d episode(s) taken (no hand-over: the same flights)", source, len(rows))
+            log.info("%s: %d episode(s) taken (no hand-over or shield step: the same flights)", source, len(rows))
             reused |= rows
             revisions += [r for r in flown_by if r not in revisions]
     if reused and git_revision() not in revisions:

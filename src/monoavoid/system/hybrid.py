@@ -7,18 +7,32 @@ an action the predictor alarms on at a hand-back. `handback_cap` bounds it: afte
 that alarmed, the nominal pilot flies the next `release_steps` steps unchecked, so a contingency that keeps
 finishing in front of the same obstacle (A* with no path) cannot hold the drone until the timeout. Capped, a
 predictor that fails (NaN on every step) no longer holds the nominal pilot off for good: the cap trades that
-fail-safe for progress, which is why it is off by default."""
+fail-safe for progress, which is why it is off by default.
+
+Shield (`shield`, off by default): the predictor rates an action, not only a state: P(failure within the
+horizon | this frame, this action now, the nominal pilot after). At an alarm a shield asks it about every paper
+action and flies the one it rates safest for one step, handing back at once, so the nominal pilot's next action
+is checked as usual; "first" calls on the contingency only when every action alarms, "only" never does (the
+safest flies anyway). "steer" is "first" among LEFT, FORWARD and RIGHT alone: REVERSE, which the predictor
+rates safest in front of almost any car, deadlocks a shield that may choose it (back one step, the pilot forward
+again, for the rest of the episode), so stopping and sidestepping stays the contingency's. The predictor has
+learned from the nominal pilot's own choices, so how well it rates the others is an empirical question
+(docs/safety.md, "A shield before the expert")."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 
 from monoavoid.contingency.base import ContingencyPolicy
+from monoavoid.sim.actions import PaperAction, paper_velocity_action
 from monoavoid.sim.pilots import Pilot
+
+SHIELDS = ("off", "first", "only", "steer")
+SHIELD = "shield"  # the controller of a step the shield flew (a nominal step for the env's timeout)
 
 
 class CollisionPredictor(Protocol):
@@ -28,30 +42,46 @@ class CollisionPredictor(Protocol):
     def probability(self, obs: dict[str, np.ndarray], action: np.ndarray) -> float: ...
 
 
+class ActionRater(Protocol):
+    """A predictor a shield can use: after `probability` on a step, `action_probabilities()` rates every paper
+    action on that same step's input (P(failure), one per `PaperAction`, in index order)."""
+
+    def probability(self, obs: dict[str, np.ndarray], action: np.ndarray) -> float: ...
+
+    def action_probabilities(self) -> np.ndarray: ...
+
+
 @dataclass
 class StepLog:
-    controller: list[str] = field(default_factory=list)  # "nominal" or "contingency", per step
+    controller: list[str] = field(default_factory=list)  # "nominal", "shield" or "contingency", per step
     # per step; NaN on the contingency's steps but the first of each activation, which logs the alarm's probability
     probability: list[float] = field(default_factory=list)
     activations: int = 0
     activation_steps: list[int] = field(default_factory=list)  # the step each activation began (two may touch)
     handback_alarms: int = 0  # activations that began the step after a hand-back (the guard firing)
     releases: int = 0  # times the cap let the nominal pilot fly unchecked
+    shield_steps: int = 0  # steps the shield flew the safest paper action instead of the pilot's
 
 
 class HybridPilot:
-    """`act(obs)` returns the action to fly; `controller` says who chose it ("nominal" or "contingency"), which
-    `rollout` reads to keep contingency steps out of the env's nominal-step timeout."""
+    """`act(obs)` returns the action to fly; `controller` says who chose it ("nominal", "shield" or
+    "contingency"), which `rollout` reads to keep contingency steps out of the env's nominal-step timeout."""
 
     def __init__(self, nominal: Pilot, predictor: CollisionPredictor, contingency: ContingencyPolicy,
                  threshold: float = 0.5, max_contingency_steps: int = 150, handback_cap: int | None = None,
-                 release_steps: int = 10) -> None:
+                 release_steps: int = 10, shield: str = "off") -> None:
         if not 0.0 <= threshold <= 1.0:
             raise ValueError(f"threshold must lie in [0, 1], got {threshold}")
         if handback_cap is not None and handback_cap < 1:
             raise ValueError(f"handback_cap must be >= 1 (or None: uncapped), got {handback_cap}")
         if release_steps < 1:
             raise ValueError(f"release_steps must be >= 1, got {release_steps}")
+        if shield not in SHIELDS:
+            raise ValueError(f"shield must be one of {', '.join(SHIELDS)}, got {shield!r}")
+        if shield != "off" and not hasattr(predictor, "action_probabilities"):
+            raise ValueError(f"shield {shield!r} needs a predictor that rates every action (a learned one); "
+                             f"{type(predictor).__name__} does not: use the learned trigger, or shield 'off'")
+        self.shield = shield
         self.nominal = nominal
         self.predictor = predictor
         self.contingency = contingency
@@ -88,20 +118,31 @@ class HybridPilot:
             intended = self.nominal.act(obs)
             p = float(self.predictor.probability(obs, intended))  # asked even when unchecked: its history
             alarm = not (math.isfinite(p) and p <= self.threshold)
-            if alarm and self._handed_back:
+            handed_back, self._handed_back = self._handed_back, False
+            if not alarm:
+                self._alarms_in_row = 0  # the run of alarmed hand-backs is over
+            if self._unchecked_steps > 0:
+                self._unchecked_steps -= 1
+                alarm = False
+            if alarm and self.shield != "off":
+                safest = self._safest_action()
+                if safest is not None:
+                    if hasattr(self.contingency, "observe"):
+                        self.contingency.observe(obs)
+                    self.controller = SHIELD
+                    self.log.controller.append(SHIELD)
+                    self.log.probability.append(p)
+                    self.log.shield_steps += 1
+                    return safest  # not a restart of the option: the guard's counts are left as they are
+            if alarm and handed_back:
                 self._alarms_in_row += 1
                 if self.handback_cap is not None and self._alarms_in_row > self.handback_cap:
                     self.log.releases += 1
                     self._alarms_in_row = 0
-                    self._unchecked_steps = self.release_steps
+                    self._unchecked_steps = self.release_steps - 1  # this step is the first unchecked one
+                    alarm = False
                 else:
                     self.log.handback_alarms += 1  # the guard restarts the option
-            elif not alarm and self._handed_back:
-                self._alarms_in_row = 0
-            self._handed_back = False
-            if self._unchecked_steps > 0:
-                self._unchecked_steps -= 1
-                alarm = False
             if alarm:
                 self.in_contingency = True
                 self._contingency_steps = 0
@@ -128,3 +169,20 @@ class HybridPilot:
             self.in_contingency = False  # the nominal pilot flies the next step, if the predictor lets it
             self._handed_back = True
         return action
+
+    def _safest_action(self) -> np.ndarray | None:
+        """The velocity command of the paper action the predictor rates safest on this step, or None where the
+        contingency should take over (shield "first" or "steer" and every action it may choose alarms, or no
+        rating is finite)."""
+        rated = np.array(cast(ActionRater, self.predictor).action_probabilities(), dtype=np.float64)
+        if rated.shape != (len(PaperAction),):
+            raise ValueError(f"action_probabilities gave shape {rated.shape}, expected ({len(PaperAction)},)")
+        if self.shield == "steer":
+            rated[PaperAction.REVERSE] = np.nan  # not its to choose: stopping is the contingency's
+        finite = np.isfinite(rated)
+        if not finite.any():
+            return None
+        best = int(np.argmin(np.where(finite, rated, np.inf)))
+        if self.shield in ("first", "steer") and not rated[best] <= self.threshold:
+            return None
+        return paper_velocity_action(best)

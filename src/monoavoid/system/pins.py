@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from monoavoid.registry import list_weights, weights_kind, weights_path
-from monoavoid.sim.actions import PaperAction, paper_action_to_velocity, velocity_action
+from monoavoid.sim.actions import PaperAction, paper_velocity_action
 from monoavoid.weights_io import atomic_write_text
 
 PIN_SEED = 20_261_216
@@ -61,7 +61,7 @@ def pinned_output(name: str) -> list[float]:
 
         predictor = LearnedPredictor(name)
         predictor.reset()
-        actions = [velocity_action(*paper_action_to_velocity(a)) for a in PaperAction]
+        actions = [paper_velocity_action(a) for a in PaperAction]
         return [predictor.probability(obs, actions[t % len(actions)]) for t, obs in enumerate(pin_observations())]
     raise ValueError(f"no pin input for weights {name!r} of kind {kind!r}")
 

@@ -11,10 +11,13 @@ from monoavoid.sim.config import CourseConfig
 OUTCOME_COLOURS = {"completed": "tab:green", "collision": "tab:red", "out_of_bounds": "tab:orange",
                    "timeout": "tab:purple"}
 
+CONTROLLER_COLOURS = {"nominal": "tab:cyan", "shield": "tab:green", "contingency": "tab:orange"}
+
 
 def plot_controlled_episodes(episodes: Sequence[dict], course: CourseConfig, path: str | Path, title: str = "") -> Path:
-    """Top-down plot, one panel per episode: nominal flight grey-blue, contingency segments orange, A* obstacle
-    squares and planned paths (when the episode dict has "plans": [(squares world (k, 4, 2), path world (m, 2))])."""
+    """Top-down plot, one panel per episode: nominal flight cyan, shield steps green, contingency segments orange,
+    A* obstacle squares and planned paths (when the episode dict has "plans": [(squares world (k, 4, 2), path
+    world (m, 2))])."""
     plt = pyplot()
     from matplotlib.patches import Polygon
 
@@ -30,7 +33,7 @@ def plot_controlled_episodes(episodes: Sequence[dict], course: CourseConfig, pat
         xy = episode["xy"]
         controllers = episode["controllers"]
         for i in range(len(controllers)):
-            colour = "tab:orange" if controllers[i] == "contingency" else "tab:cyan"
+            colour = CONTROLLER_COLOURS.get(controllers[i], "tab:cyan")
             ax.plot(xy[i : i + 2, 0], xy[i : i + 2, 1], color=colour, lw=2.0, zorder=3, solid_capstyle="butt")
         for squares, planned in episode.get("plans", []):
             for square in squares:
@@ -45,7 +48,7 @@ def plot_controlled_episodes(episodes: Sequence[dict], course: CourseConfig, pat
         ax.set_ylabel("y (m)")
         ax.set_title(f"course seed {episode['seed']}: {episode['outcome']} in {episode['steps']} steps, "
                      f"{episode['activations']} activations", fontsize=9)
-    axes[-1, 0].set_xlabel("x down the street (m)   cyan: nominal pilot, orange: contingency, "
+    axes[-1, 0].set_xlabel("x down the street (m)   cyan: nominal pilot, green: shield, orange: contingency, "
                            "red: A* squares and paths")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()

@@ -159,7 +159,7 @@ def _evaluate(config: ReproduceConfig, weights: dict[str, str], name: str, syste
     system_config = SystemConfig(system=system, depth=depth, threshold=threshold, depth_weights=weights["depth"],
                                  policy_weights=weights[policy], collision_weights=collision,
                                  expert="improved" if system in ("hybrid-expert", "expert-only") else
-                                 SystemConfig.expert)
+                                 SystemConfig.expert, shield="off" if system != "rl" else None)
     json_path = out / f"{name}.json"
     if json_path.exists():
         summary = json.loads(json_path.read_text())

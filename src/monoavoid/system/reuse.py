@@ -1,11 +1,12 @@
-"""`evaluate --reuse CSV`: take from another evaluation the episodes in which the safety layer never handed over.
+"""`evaluate --reuse CSV`: take from another evaluation the episodes in which the safety layer never acted.
 
-Until its first hand-over a guarded system flies exactly as its nominal pilot alone: `HybridPilot` passes the
-pilot's action through and the contingency only watches (the remembering expert and the A* planner map what they
-see; neither acts). So an episode with no hand-over is the same flight, step for step, whichever contingency the
-system has, and the same flight as the nominal pilot alone. Measured before this was written: all 996 such
-episodes of hybrid-expert on the suite equal `rl`'s on the same seeds in every column, the depth CNN's error to
-the last digit; on Table 6's 1000 courses hybrid-expert never hands over and its 1000 rows are `rl`'s.
+Until its first hand-over (or shield step, `--shield`) a guarded system flies exactly as its nominal pilot alone:
+`HybridPilot` passes the pilot's action through and the contingency only watches (the remembering expert and the
+A* planner map what they see; neither acts). So an episode with no hand-over is the same flight, step for step,
+whichever contingency the system has, and the same flight as the nominal pilot alone. Measured before this was
+written: all 996 such episodes of hybrid-expert on the suite equal `rl`'s on the same seeds in every column, the
+depth CNN's error to the last digit; on Table 6's 1000 courses hybrid-expert never hands over and its 1000 rows
+are `rl`'s.
 
 Which rows may be taken (`reusable_rows`), from a source evaluation S into this one, T:
 - T and S fly the same nominal pilot (`SystemConfig.nominal`; for the Rainbow pilot, the same weights), the same
@@ -16,9 +17,10 @@ Which rows may be taken (`reusable_rows`), from a source evaluation S into this 
   predictor would have fired, so its rows are refused.
 A source that flew at a lower threshold also qualifies: where it never reached its threshold, it never reached a
 higher one (a threshold sweep flies the lowest first; each higher one flies only the episodes that alarmed).
-Only rows with no hand-over are taken, the others are flown; all rows are taken when every setting the target
-reads is the source's and this same clean git revision flew them (the same evaluation written elsewhere, e.g. by
-`train-safety`'s validation; a contingency's code is not a setting, `same_code`).
+Only rows with no hand-over and no shield step are taken (`untouched`), the others are flown; all rows are taken
+when every setting the target reads is the source's and this same clean git revision flew them (the same
+evaluation written elsewhere, e.g. by `train-safety`'s validation; a contingency's code is not a setting,
+`same_code`).
 """
 
 from __future__ import annotations
@@ -117,8 +119,14 @@ def same_code(revisions: list[str] | None) -> bool:
     return here != "unknown" and not here.endswith("-dirty") and list(revisions or []) == [here]
 
 
-NO_HANDOVER = {"handback_alarms": "0", "releases": "0"}
+NO_HANDOVER = {"handback_alarms": "0", "releases": "0", "shield_steps": "0", "last_controller": "nominal"}
 """What a row with no hand-over holds in the columns added after some CSVs were written."""
+
+
+def untouched(row: dict) -> bool:
+    """The safety layer never acted in this episode: no hand-over and no shield step (a row from before the
+    shield existed flew none), so it is the nominal pilot's flight whatever contingency or shield a system has."""
+    return row["activations"] == "0" and row.get("shield_steps") in (None, "", "0")
 
 
 def reusable_rows(source_csv: str | Path, target: dict, seeds: set[int]) -> tuple[dict[int, dict], list[str]]:
@@ -138,13 +146,13 @@ def reusable_rows(source_csv: str | Path, target: dict, seeds: set[int]) -> tupl
     source = read_json(settings, "restore it or reuse another evaluation")
     check_reusable(target, source, path)
     every_row = same_evaluation(target, source) and same_code(source.get("git_revisions"))
-    rows = {seed: row for seed, row in read_rows(path, seeds).items() if every_row or row["activations"] == "0"}
+    rows = {seed: row for seed, row in read_rows(path, seeds).items() if every_row or untouched(row)}
     if target["system"]["depth"] == "estimated" and any(not row.get("depth_mae_m") for row in rows.values()):
         # Only the flown rows would carry it: the mean would describe the episodes that handed over.
         raise ValueError(f"--reuse {path}: its rows were flown before the depth CNN's error was recorded "
                          "(depth_mae_m); reuse a newer evaluation, or fly these episodes")
     for row in rows.values():
-        if row["activations"] == "0":
+        if untouched(row):
             row.update({k: v for k, v in NO_HANDOVER.items() if not row.get(k)})
         row["reused_from"] = row.get("reused_from") or str(path)
     return rows, list(source.get("git_revisions") or ["unrecorded"])

@@ -108,7 +108,7 @@ def _hybrid(config: SafetyRoundsConfig, weights: str | None = None) -> SystemCon
     """The hybrid the rounds fly, guarded by `weights`."""
     return SystemConfig(system=config.system, depth=config.depth, depth_weights=config.depth_weights,
                         policy_weights=config.policy_weights, collision_weights=weights, course=config.course,
-                        **config.hybrid_options())
+                        shield="off", **config.hybrid_options())  # its data labels no shield steps (closed_loop)
 
 
 def _training_config(config: SafetyRoundsConfig, data: tuple[str, ...], out_dir: str) -> TrainCollisionConfig:

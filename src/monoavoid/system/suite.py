@@ -123,7 +123,7 @@ def plot_suite(system: str, summaries: dict[str, dict], path: Path) -> Path:
     ax.set_ylabel("% of courses")
     ax.set_ylim(0, 100)
     ax.set_title(f"{system}: the distribution-shift suite ({summaries[names[0]]['episodes']} courses each)")
-    ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))  # beside the axes: bars reach 100 %
     fig.tight_layout()
     return save_figure(fig, path, dpi=110)
 

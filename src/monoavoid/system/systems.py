@@ -21,7 +21,7 @@ from monoavoid.sim.env import StreetCourseEnv
 from monoavoid.sim.pilots import DepthDodgePilot, StraightPilot
 from monoavoid.sim.rollout import Pilot
 from monoavoid.sim.wrappers import depth_key
-from monoavoid.system.hybrid import HybridPilot
+from monoavoid.system.hybrid import SHIELDS, HybridPilot
 from monoavoid.weights_io import read_json
 
 log = logging.getLogger(__name__)
@@ -34,6 +34,12 @@ TRIGGERS = ("learned", "corridor")
 DEPTHS = ("estimated", "true")
 EXPERTS = VARIANTS  # each takes +changes being measured (contingency.expert.CHANGES)
 ASTARS = ("paper", "improved")
+
+
+DEFAULT_SHIELD = {"hybrid-expert": "first"}
+"""The shield each system flies unless told (`SystemConfig.shield`): hybrid-expert's since 2026-12-22, chosen on
+validation courses and tested on the suite's by a rule written first (docs/safety.md, "A shield before the
+expert"); the others fly none."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +95,12 @@ class SystemConfig:
     handback_cap: int | None = None
     """Hybrids: after this many hand-backs in a row on which the predictor alarmed (each starting the contingency
     again at once), the nominal pilot flies 10 steps unchecked; None: uncapped (`HybridPilot`)."""
+    shield: str | None = None
+    """None: the system's default (`DEFAULT_SHIELD`: "first" for hybrid-expert with the learned trigger since
+    2026-12-22, chosen by docs/safety.md's rule; "off" for the others). Hybrids with the learned trigger: at an
+    alarm, "first" flies the paper action the predictor rates safest for one step if it does not alarm (else the
+    contingency takes over), "only" flies it in any case and never hands over, "steer" is "first" choosing among
+    left, forward and right (never reverse); "off": every alarm hands over (the paper's switch; `HybridPilot`)."""
 
     def __post_init__(self) -> None:
         if self.system not in SYSTEMS:
@@ -116,6 +128,17 @@ class SystemConfig:
         if self.handback_cap is not None and self.system in ("straight", "dodge", "rl"):
             raise ValueError(f"handback_cap (--handback-cap) is for the systems that hand over (hybrid-expert, "
                              f"hybrid-astar, expert-only, astar-only); {self.system} never hands back")
+        if self.shield is None:
+            default = DEFAULT_SHIELD.get(self.system, "off") if self.trigger == "learned" else "off"
+            object.__setattr__(self, "shield", default)
+        if self.shield not in SHIELDS:
+            raise ValueError(f"shield must be one of {', '.join(SHIELDS)}, got {self.shield!r}")
+        if self.shield != "off" and self.system in ("straight", "dodge", "rl"):
+            raise ValueError(f"shield (--shield) is for the systems with a predictor (hybrid-expert, hybrid-astar, "
+                             f"expert-only, astar-only); {self.system} flies alone")
+        if self.shield != "off" and self.trigger == "corridor":
+            raise ValueError("shield (--shield) asks the learned predictor to rate every action; the corridor "
+                             "trigger rates none: use --trigger learned, or --shield off")
 
     @property
     def nominal(self) -> str:
@@ -123,10 +146,10 @@ class SystemConfig:
         return "rl" if self.system in ("rl", "hybrid-expert", "hybrid-astar") else "straight"
 
 
-RECORDED_SINCE = {"expert": "improved"}
+RECORDED_SINCE = {"expert": "improved", "shield": "off"}
 """Settings whose default has changed, with the value that flew an evaluation or collection that did not record
-them (the expert default was "improved" until 2026-12-18): a resume compares a missing setting as this, not as
-today's default."""
+them (the expert default was "improved" until 2026-12-18, hybrid-expert's shield "off" until 2026-12-22): a
+resume compares a missing setting as this, not as today's default."""
 
 
 def unused_settings(system: str, trigger: str = "learned") -> set[str]:
@@ -136,7 +159,7 @@ def unused_settings(system: str, trigger: str = "learned") -> set[str]:
     unused: set[str] = set()
     if system in ("rl", "straight", "dodge"):
         unused |= {"expert", "astar", "astar_backups", "threshold", "collision_weights", "handback_cap", "trigger",
-                   "trigger_range_m"}
+                   "trigger_range_m", "shield"}
     if system in ("hybrid-astar", "astar-only"):
         unused.add("expert")
     if system in ("hybrid-expert", "expert-only"):
@@ -246,7 +269,7 @@ def _pilot(config: SystemConfig, env_config: EnvConfig) -> Pilot:
     else:
         contingency = AStarPlanner(env_config, key, memory=config.astar == "improved", backups=config.astar_backups)
     return HybridPilot(nominal, _trigger(config, env_config, key), contingency, config.threshold,
-                       handback_cap=config.handback_cap)
+                       handback_cap=config.handback_cap, shield=config.shield or "off")  # resolved in __post_init__
 
 
 def make_system(name: str | SystemConfig = "hybrid-expert", depth: str | None = None,

@@ -127,3 +127,23 @@ def test_bf16_and_fp32_inference_agree(env):
     fp32 = DepthEstimator(precision="fp32").normalised(images)
     assert float((bf16 - fp32).abs().max()) < 0.05  # normalised units (0.75 m)
     assert float(fp32.std()) > 0.1  # a real depth map, not a constant
+
+
+@pytest.mark.parametrize(("capabilities", "expected"), [
+    ({"architecture": "x86_64", "avx512_bf16": False, "amx_bf16": False}, False),  # AVX-512 only: oneDNN emulates
+    ({"architecture": "x86_64", "avx512_bf16": True, "amx_bf16": False}, True),
+    ({"architecture": "x86_64", "avx512_bf16": False, "amx_bf16": True}, True),
+    ({"architecture": "aarch64"}, True),
+])
+def test_bf16_is_used_only_where_the_cpu_has_it_natively(monkeypatch, capabilities, expected):
+    """oneDNN says bf16 is supported on any AVX-512 CPU, but without AVX512-BF16 or AMX it is emulated and ~3x
+    slower than fp32 (18.1 against 6.0 ms an image, measured): auto precision must then pick fp32."""
+    import torch
+
+    from monoavoid.perception import estimator
+
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True, raising=False)
+    monkeypatch.setattr(torch.cpu, "get_capabilities", lambda: capabilities, raising=False)
+    assert estimator.bf16_supported() is expected
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False, raising=False)
+    assert estimator.bf16_supported() is False  # oneDNN without bf16 at all: never

@@ -23,11 +23,20 @@ TRAIN_COMMAND = ("monoavoid collect-depth --out data/depth && "
 
 
 def bf16_supported() -> bool:
-    """Whether this CPU runs bf16 matmuls natively (else autocast would be slower than fp32)."""
+    """Whether this CPU runs bf16 matmuls natively (else autocast would be slower than fp32).
+
+    oneDNN's own check also says yes on AVX-512 CPUs without AVX512-BF16 or AMX, where it emulates bf16: measured
+    on a 2-core Xeon with AVX-512 and neither (2026-12-22), one 144x256 image took 18.1 ms in bf16 and 6.0 ms in
+    fp32. So on x86 the CPU must also report one of the two native instruction sets."""
     try:
-        return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        if not (torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()):
+            return False
+        capabilities = torch.cpu.get_capabilities() if hasattr(torch.cpu, "get_capabilities") else {}
     except (AttributeError, RuntimeError):
         return False
+    if capabilities.get("architecture") != "x86_64":
+        return True  # e.g. aarch64, where oneDNN's check is of the BF16 extension itself
+    return bool(capabilities.get("avx512_bf16") or capabilities.get("amx_bf16"))
 
 
 class DepthEstimator:

@@ -77,6 +77,27 @@ def test_evaluate_writes_contract_fields_and_resumes(tmp_path, capsys):
     assert (tmp_path / "straight.csv").read_text().splitlines() == rows_after[:1] + sorted(rows_after[1:])
 
 
+def test_evaluate_records_the_depth_cnns_precision_and_says_when_a_resume_mixes_two(tmp_path, monkeypatch, caplog):
+    """bf16 and fp32 (of each instruction set) fly the same system but not the same flights: the summary and the
+    settings say which flew the rows, and a resume on a CPU of another kind is told, not refused."""
+    import monoavoid.perception.estimator as estimator
+
+    out = tmp_path / "straight.json"
+    args = ["evaluate", "--system", "straight", "--episodes", "1", "--seed", "5", "--workers", "1", "--json", str(out)]
+    assert main(args) == 0
+    here = estimator.depth_precision()
+    assert json.loads(out.read_text())["depth_precision"] == here
+    settings = tmp_path / "straight.csv.settings.json"
+    assert json.loads(settings.read_text())["depth_precisions"] == [here]
+    monkeypatch.setattr(estimator, "depth_precision", lambda: "fp32-ELSEWHERE")
+    args[4] = "2"
+    with caplog.at_level("WARNING"):
+        assert main(args) == 0
+    assert f"depth CNN ran in {here} with fp32-ELSEWHERE" in caplog.text
+    assert json.loads(settings.read_text())["depth_precisions"] == [here, "fp32-ELSEWHERE"]
+    assert json.loads(out.read_text())["depth_precision"] == "fp32-ELSEWHERE"  # the precision of this run
+
+
 def test_evaluate_rejects_unknown_system(capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["evaluate", "--system", "teleport", "--episodes", "1"])

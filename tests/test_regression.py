@@ -73,14 +73,12 @@ def _fly(name: str, seed: int) -> dict:
 
 
 def _precision() -> str:
-    """"bf16" where the CPU has it (pins recorded with torch's default threads), else "fp32-" + the CPU
+    """"bf16" where the CPU has it natively (pins recorded with torch's default threads), else "fp32-" + the CPU
     capability torch dispatches to (e.g. "fp32-AVX2"; pins recorded and flown with one thread): fp32 kernels of
     another instruction set may round differently, and an episode can turn on one rounding."""
-    import torch
+    from monoavoid.perception.estimator import depth_precision
 
-    from monoavoid.perception.estimator import bf16_supported
-
-    return "bf16" if bf16_supported() else f"fp32-{torch.backends.cpu.get_cpu_capability()}"
+    return depth_precision()
 
 
 def _pins() -> dict:

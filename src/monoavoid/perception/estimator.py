@@ -39,6 +39,13 @@ def bf16_supported() -> bool:
     return bool(capabilities.get("avx512_bf16") or capabilities.get("amx_bf16"))
 
 
+def depth_precision() -> str:
+    """What the depth CNN runs in here by default: "bf16", or "fp32-" + the instruction set torch dispatches to
+    (e.g. "fp32-AVX2"). Flights differ between them (an episode can turn on one rounding), so evaluation
+    records it beside its rows and the regression pins are kept per value."""
+    return "bf16" if bf16_supported() else f"fp32-{torch.backends.cpu.get_cpu_capability()}"
+
+
 class DepthEstimator:
     """Callable: images (B, H, W, 3) uint8 -> depth (B, 9, 16) float32 metres. Plugs into `DepthEstimate`."""
 

@@ -191,6 +191,7 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
         "workers": config.workers,
         "backend": config.backend,
         "git_revision": git_revision(),
+        "depth_precision": _depth_precision(config),
         "definitions": {
             "episode_length": "total 10 Hz steps, over completed episodes",
             "contingency_collision_rate": "collisions among episodes in which the contingency activated at least once",
@@ -248,7 +249,8 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
     """Keep the settings beside the CSV (`NAME.csv.settings.json`); refuse to resume rows flown otherwise."""
     path = csv_path.with_name(csv_path.name + ".settings.json")
     revision = git_revision()
-    wanted = {**resolved_settings(config), "git_revisions": [revision]}
+    precision = _depth_precision(config)
+    wanted = {**resolved_settings(config), "git_revisions": [revision], "depth_precisions": [precision]}
     if resuming:
         if not path.exists():
             raise ValueError(f"{csv_path} holds rows but no {path.name}, so what flew them is unknown; "
@@ -281,7 +283,24 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
             log.warning("%s: resuming rows flown at revision(s) %s with revision %s; if the code that flies changed "
                         "in between, evaluate into a new --csv", csv_path, ", ".join(flown_by), revision)
         wanted["git_revisions"] = flown_by + [r for r in [revision] if r not in flown_by]
+        # likewise the depth CNN's precision (bf16, or fp32 of an instruction set): rows of another one are
+        # the same system on another CPU, but not the same flights
+        precisions = saved.get("depth_precisions") or ["unrecorded"]
+        if precision not in precisions:
+            log.warning("%s: resuming rows whose depth CNN ran in %s with %s (another CPU); their flights would "
+                        "differ in places: evaluate into a new --csv to keep one precision", csv_path,
+                        ", ".join(map(str, precisions)), precision)
+        wanted["depth_precisions"] = precisions + [p for p in [precision] if p not in precisions]
     atomic_write_text(path, json.dumps(wanted, indent=2))
+
+
+def _depth_precision(config: EvaluateConfig) -> str | None:
+    """What the depth CNN ran in (None where every part reads the true depth)."""
+    if config.system.depth != "estimated":
+        return None
+    from monoavoid.perception.estimator import depth_precision
+
+    return depth_precision()
 
 
 def _saved_value(saved: dict, key: str) -> object:

@@ -147,3 +147,19 @@ def test_bf16_is_used_only_where_the_cpu_has_it_natively(monkeypatch, capabiliti
     assert estimator.bf16_supported() is expected
     monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False, raising=False)
     assert estimator.bf16_supported() is False  # oneDNN without bf16 at all: never
+
+
+def test_an_older_torch_that_cannot_name_the_cpus_instruction_sets_gets_fp32_on_x86(monkeypatch):
+    import platform
+
+    import torch
+
+    from monoavoid.perception import estimator
+
+    assert hasattr(torch.cpu, "get_capabilities")  # the torch this project pins can name them
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True, raising=False)
+    monkeypatch.delattr(torch.cpu, "get_capabilities")
+    monkeypatch.setattr(platform, "machine", lambda: "x86_64")
+    assert estimator.bf16_supported() is False
+    monkeypatch.setattr(platform, "machine", lambda: "aarch64")
+    assert estimator.bf16_supported() is True

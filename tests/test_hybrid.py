@@ -306,6 +306,31 @@ def test_a_shield_step_is_not_a_guard_restart_and_does_not_feed_the_hand_back_ca
     assert pilot.log.handback_alarms == 1 and pilot.log.releases == 0 and pilot.log.activations == 3
 
 
+def test_a_shield_step_at_a_hand_back_does_not_hide_the_guard_from_the_hand_back_cap():
+    """Hand-back, a shield step, every action alarming, hand-over again: the loop the cap exists to break. The
+    shield step between the hand-back and the alarm must not make the alarm look like a fresh one."""
+    everything_alarms, right_is_safe = [0.8, 0.9, 0.7, 0.6], [0.8, 0.9, 0.1, 0.6]
+    predictor = SequenceRater([0.9] * 12, [everything_alarms, right_is_safe, everything_alarms, right_is_safe,
+                                           everything_alarms])
+    pilot = HybridPilot(Nominal(), predictor, TwoStepContingency(), handback_cap=1, shield="first")
+    for _ in range(7):
+        pilot.act({})
+    assert pilot.log.controller == ["contingency"] * 2 + ["shield"] + ["contingency"] * 2 + ["shield", "nominal"]
+    assert pilot.log.activations == 2 and pilot.log.handback_alarms == 1 and pilot.log.releases == 1
+
+
+def test_a_config_given_another_system_gets_that_systems_default_shield():
+    from monoavoid.system.systems import SystemConfig, make_system
+
+    for config, options, shield in ((SystemConfig(), {"system": "hybrid-astar"}, "off"),
+                                    (SystemConfig(system="rl"), {"system": "hybrid-expert"}, "first"),
+                                    (SystemConfig(), {"trigger": "corridor"}, "off"),
+                                    (SystemConfig(shield="steer"), {"threshold": 0.4}, "steer")):
+        env, pilot = make_system(config, depth="true", **options)
+        env.close()
+        assert pilot.shield == shield, (config, options)
+
+
 def test_the_shield_setting_reaches_the_hybrid_from_the_command_line_and_the_api():
     import argparse
 

@@ -210,7 +210,7 @@ def test_a_snapshot_without_git_declares_its_revision(tmp_path, monkeypatch):
 def test_a_row_the_shield_flew_in_is_not_the_pilot_s_flight(tmp_path):
     """A shield step changes the flight without a hand-over: such rows are not taken, by a target with or
     without a shield; a source without one, where nothing handed over, never alarmed, so a shield target takes it."""
-    plain = _source(tmp_path, "plain", system="hybrid-expert")
+    plain = _source(tmp_path, "plain", system="hybrid-expert", shield="off")
     assert sorted(_rows(plain, _settings(system="hybrid-expert", shield="first"), SEEDS)) == [11, 13]
     shielded = _source(tmp_path, "shielded", handovers=(0, 0, 0), system="hybrid-expert", shield="first")
     with open(shielded) as handle:
@@ -223,3 +223,24 @@ def test_a_row_the_shield_flew_in_is_not_the_pilot_s_flight(tmp_path):
     for target in (_settings(system="hybrid-expert"), _settings(system="rl"),
                    _settings(system="hybrid-expert", shield="only")):
         assert sorted(_rows(shielded, target, SEEDS)) == [12, 13]
+
+
+def test_rows_flown_in_another_depth_precision_are_taken_and_said_so(tmp_path, caplog):
+    """A source flown on a CPU of another kind (bf16 against fp32, or fp32 of another instruction set) is the
+    same system but not the same flights: its rows are taken, the warning says so, and the target's settings list
+    both precisions."""
+    from monoavoid.perception.estimator import depth_precision
+
+    source = _source(tmp_path, handovers=(0, 0), depth_mae="0.3", system="hybrid-expert", depth="estimated")
+    settings_path = source.with_name(source.name + ".settings.json")
+    settings = json.loads(settings_path.read_text())
+    settings_path.write_text(json.dumps({**settings, "depth_precisions": ["fp32-ELSEWHERE"]}))
+    assert reusable_rows(source, _settings(system="rl", depth="estimated"), SEEDS)[2] == ["fp32-ELSEWHERE"]
+    target = tmp_path / "rl.csv"
+    config = EvaluateConfig(system=SystemConfig(system="rl"), episodes=2, seed=11, workers=1, csv_path=str(target),
+                            reuse=(str(source),))
+    with caplog.at_level("WARNING"):
+        assert evaluate(config)["reused_episodes"] == 2
+    assert f"depth CNN ran in fp32-ELSEWHERE with {depth_precision()} here" in caplog.text
+    written = json.loads(target.with_name("rl.csv.settings.json").read_text())
+    assert written["depth_precisions"] == [depth_precision(), "fp32-ELSEWHERE"]

@@ -432,10 +432,11 @@ def _add_system_flags(parser: argparse.ArgumentParser, default: str | None = Non
     parser.add_argument("--collision-weights", help="collision predictor weights (name or path; default: the one "
                                                     "trained beside the nominal pilot, named by its sidecar)")
     parser.add_argument("--shield", choices=list(SHIELDS), default=None,
-                        help="hybrids: at an alarm, fly the paper action the predictor rates safest for one step "
-                             "if it does not alarm, else hand over (first; steer: the same among left, forward and "
-                             "right), or fly it always and never hand over (only), or off; default: first for "
-                             "hybrid-expert, off for the others")
+                        help="systems with a learned predictor: at an alarm, fly the paper action it rates safest "
+                             "for one step if that does not alarm, else hand over (first; steer: the same among "
+                             "left, forward and right), or fly it always, handing over only where no rating is "
+                             "finite (only), or off; default: first for hybrid-expert with --trigger learned, off "
+                             "otherwise")
 
 
 def _expert_spec(spec: str) -> str:

@@ -7,6 +7,7 @@ else fp32; `precision="fp32"` forces fp32. A test checks both agree to within 0.
 from __future__ import annotations
 
 import json
+import platform
 from pathlib import Path
 
 import numpy as np
@@ -31,10 +32,13 @@ def bf16_supported() -> bool:
     try:
         if not (torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()):
             return False
-        capabilities = torch.cpu.get_capabilities() if hasattr(torch.cpu, "get_capabilities") else {}
+        capabilities = torch.cpu.get_capabilities() if hasattr(torch.cpu, "get_capabilities") else None
     except (AttributeError, RuntimeError):
         return False
-    if capabilities.get("architecture") != "x86_64":
+    x86 = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
+    if capabilities is None:
+        return not x86  # an older torch cannot say which x86 CPU this is: fp32, the safe side
+    if capabilities.get("architecture", "x86_64" if x86 else "") != "x86_64":
         return True  # e.g. aarch64, where oneDNN's check is of the BF16 extension itself
     return bool(capabilities.get("avx512_bf16") or capabilities.get("amx_bf16"))
 

@@ -267,9 +267,9 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
                    if k not in unused | by_content and saved["system"].get(k, defaults.get(k)) != wanted["system"][k]]
         changed += [key for key in ("seed", "course") if saved.get(key) != json.loads(json.dumps(wanted[key]))]
         if changed:
-            raise ValueError(f"{csv_path} was flown with other settings ({', '.join(changed)}: "
-                             f"{', '.join(f'{_saved_value(saved, k)!r}' for k in changed)}); resume with the same "
-                             "settings or evaluate into a new --csv")
+            then = ", ".join(f"{_saved_value(saved, k, defaults)!r}" for k in changed)
+            raise ValueError(f"{csv_path} was flown with other settings ({', '.join(changed)}: {then}); resume "
+                             "with the same settings or evaluate into a new --csv")
         other = differing_weights(saved.get("weights_sha256"), wanted["weights_sha256"],
                                   tuple(role for role in WEIGHTS_ROLES if f"{role}_weights" not in unused))
         if other:
@@ -303,9 +303,10 @@ def _depth_precision(config: EvaluateConfig) -> str | None:
     return depth_precision()
 
 
-def _saved_value(saved: dict, key: str) -> object:
+def _saved_value(saved: dict, key: str, defaults: dict) -> object:
+    """What flew the rows: a setting recorded before it existed reads as its default then (`RECORDED_SINCE`)."""
     section, _, name = key.partition(".")
-    return saved[section].get(name) if name else saved.get(section)
+    return saved[section].get(name, defaults.get(name)) if name else saved.get(section)
 
 
 def json_text(value: dict) -> str:
@@ -322,32 +323,40 @@ def json_text(value: dict) -> str:
     return json.dumps(clean(value), indent=2, allow_nan=False)
 
 
-def _reused(config: EvaluateConfig, seeds: list[int]) -> tuple[dict[int, dict], list[str]]:
-    """The rows `config.reuse` gives for `seeds` (the first source that has a seed's flight gives it), and the
-    revisions that flew them; told, not refused, when this revision is not among them (as a resume)."""
+def _reused(config: EvaluateConfig, seeds: list[int]) -> tuple[dict[int, dict], dict[str, list[str]]]:
+    """The rows `config.reuse` gives for `seeds` (the first source that has a seed's flight gives it), and what
+    flew them (`git_revisions`, `depth_precisions`); told, not refused, when this revision or this CPU's
+    precision is not among them (as a resume)."""
     reused: dict[int, dict] = {}
-    revisions: list[str] = []
+    flown_by: dict[str, list[str]] = {"git_revisions": [], "depth_precisions": []}
     if not config.reuse:
-        return reused, revisions
+        return reused, flown_by
     wanted = resolved_settings(config)
     for source in config.reuse:
-        rows, flown_by = reusable_rows(source, wanted, set(seeds) - set(reused))
+        rows, revisions, precisions = reusable_rows(source, wanted, set(seeds) - set(reused))
         if rows:
             log.info("%s: %d episode(s) taken (no hand-over or shield step: the same flights)", source, len(rows))
             reused |= rows
-            revisions += [r for r in flown_by if r not in revisions]
-    if reused and git_revision() not in revisions:
+            for key, values in (("git_revisions", revisions), ("depth_precisions", precisions)):
+                flown_by[key] += [v for v in values if v not in flown_by[key]]
+    if reused and git_revision() not in flown_by["git_revisions"]:
         log.warning("reusing episodes flown at revision(s) %s with revision %s; if the code that flies changed in "
-                    "between, fly them instead", ", ".join(revisions), git_revision())
-    return reused, revisions
+                    "between, fly them instead", ", ".join(flown_by["git_revisions"]), git_revision())
+    here = _depth_precision(config)
+    if reused and here is not None and flown_by["depth_precisions"] != [here]:
+        log.warning("reusing episodes whose depth CNN ran in %s with %s here (another CPU): the same system, but "
+                    "their flights would differ in places; fly them instead to keep one precision",
+                    ", ".join(flown_by["depth_precisions"]), here)
+    return reused, flown_by
 
 
-def _add_revisions(csv_path: Path, revisions: list[str]) -> None:
-    """Keep the revisions that flew the reused rows in the settings beside the CSV."""
+def _add_provenance(csv_path: Path, flown_by: dict[str, list[str]]) -> None:
+    """Keep the revisions and depth precisions that flew the reused rows in the settings beside the CSV."""
     path = csv_path.with_name(csv_path.name + ".settings.json")
     saved = read_json(path, "evaluate into a new --csv")
-    kept = saved.get("git_revisions") or []
-    saved["git_revisions"] = kept + [r for r in revisions if r not in kept]
+    for key, values in flown_by.items():
+        kept = saved.get(key) or []
+        saved[key] = kept + [v for v in values if v not in kept]
     atomic_write_text(path, json.dumps(saved, indent=2))
 
 
@@ -376,10 +385,10 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
     if csv_path is not None:
         _check_settings(csv_path, config, resuming=csv_path.exists() and csv_path.stat().st_size > 0)
     todo = [s for s in seeds if s not in done]
-    reused, reused_revisions = _reused(config, todo)
+    reused, reused_provenance = _reused(config, todo)
     todo = [s for s in todo if s not in reused]
     if csv_path is not None and reused:
-        _add_revisions(csv_path, reused_revisions)
+        _add_provenance(csv_path, reused_provenance)
     start = time.perf_counter()
     handle = None
     writer = None

@@ -133,7 +133,11 @@ class HybridPilot:
                     self.log.controller.append(SHIELD)
                     self.log.probability.append(p)
                     self.log.shield_steps += 1
-                    return safest  # not a restart of the option: the guard's counts are left as they are
+                    # not a restart of the option: the guard's counts are left as they are, and a shield step
+                    # right after a hand-back leaves the next step still one after it (else a hand-back, shield,
+                    # hand-over loop would never count towards --handback-cap)
+                    self._handed_back = handed_back
+                    return safest
             if alarm and handed_back:
                 self._alarms_in_row += 1
                 if self.handback_cap is not None and self._alarms_in_row > self.handback_cap:

@@ -129,10 +129,12 @@ def untouched(row: dict) -> bool:
     return row["activations"] == "0" and row.get("shield_steps") in (None, "", "0")
 
 
-def reusable_rows(source_csv: str | Path, target: dict, seeds: set[int]) -> tuple[dict[int, dict], list[str]]:
+def reusable_rows(source_csv: str | Path, target: dict,
+                  seeds: set[int]) -> tuple[dict[int, dict], list[str], list[str]]:
     """The rows of `source_csv` for `seeds` that are this evaluation's flights (those in which nothing handed
     over; all of them from the same evaluation flown by this revision), each marked with `reused_from` (the CSV
-    that flew it, kept through a chain of reuses), and the code revisions that flew them. ValueError if the
+    that flew it, kept through a chain of reuses), the code revisions that flew them, and the depth CNN's
+    precisions they were flown in ("unrecorded" before evaluations recorded it). ValueError if the
     source is missing, was flown otherwise (`check_reusable`), or lacks the depth CNN's error that this
     evaluation's rows carry."""
     from monoavoid.system.evaluation import read_rows
@@ -155,4 +157,5 @@ def reusable_rows(source_csv: str | Path, target: dict, seeds: set[int]) -> tupl
         if untouched(row):
             row.update({k: v for k, v in NO_HANDOVER.items() if not row.get(k)})
         row["reused_from"] = row.get("reused_from") or str(path)
-    return rows, list(source.get("git_revisions") or ["unrecorded"])
+    revisions = list(source.get("git_revisions") or ["unrecorded"])
+    return rows, revisions, list(source.get("depth_precisions") or ["unrecorded"])

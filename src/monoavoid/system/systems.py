@@ -99,8 +99,9 @@ class SystemConfig:
     """None: the system's default (`DEFAULT_SHIELD`: "first" for hybrid-expert with the learned trigger since
     2026-12-22, chosen by docs/safety.md's rule; "off" for the others). Hybrids with the learned trigger: at an
     alarm, "first" flies the paper action the predictor rates safest for one step if it does not alarm (else the
-    contingency takes over), "only" flies it in any case and never hands over, "steer" is "first" choosing among
-    left, forward and right (never reverse); "off": every alarm hands over (the paper's switch; `HybridPilot`)."""
+    contingency takes over), "only" flies it in any case and hands over only where no rating is finite, "steer"
+    is "first" choosing among left, forward and right (never reverse); "off": every alarm hands over (the paper's
+    switch; `HybridPilot`)."""
 
     def __post_init__(self) -> None:
         if self.system not in SYSTEMS:
@@ -129,8 +130,7 @@ class SystemConfig:
             raise ValueError(f"handback_cap (--handback-cap) is for the systems that hand over (hybrid-expert, "
                              f"hybrid-astar, expert-only, astar-only); {self.system} never hands back")
         if self.shield is None:
-            default = DEFAULT_SHIELD.get(self.system, "off") if self.trigger == "learned" else "off"
-            object.__setattr__(self, "shield", default)
+            object.__setattr__(self, "shield", default_shield(self.system, self.trigger))
         if self.shield not in SHIELDS:
             raise ValueError(f"shield must be one of {', '.join(SHIELDS)}, got {self.shield!r}")
         if self.shield != "off" and self.system in ("straight", "dodge", "rl"):
@@ -144,6 +144,12 @@ class SystemConfig:
     def nominal(self) -> str:
         """The pilot the system is built around: "rl" or "straight" (whose flights its predictor learned from)."""
         return "rl" if self.system in ("rl", "hybrid-expert", "hybrid-astar") else "straight"
+
+
+def default_shield(system: str, trigger: str = "learned") -> str:
+    """The shield `system` flies unless told: `DEFAULT_SHIELD`'s, and "off" with the corridor trigger (which rates
+    no action)."""
+    return DEFAULT_SHIELD.get(system, "off") if trigger == "learned" else "off"
 
 
 RECORDED_SINCE = {"expert": "improved", "shield": "off"}
@@ -294,7 +300,13 @@ def make_system(name: str | SystemConfig = "hybrid-expert", depth: str | None = 
         options["depth"] = depth
     if course is not None and not isinstance(course, EnvConfig):
         options["course"] = str(course)
-    config = replace(name, **options) if isinstance(name, SystemConfig) else SystemConfig(system=name, **options)
+    if isinstance(name, SystemConfig):
+        if {"system", "trigger"} & options.keys() and "shield" not in options \
+                and name.shield == default_shield(name.system, name.trigger):
+            options["shield"] = None  # the default shield of the system asked for, not of the one replaced
+        config = replace(name, **options)
+    else:
+        config = SystemConfig(system=name, **options)
     for ignored in ignored_settings(config):  # the command line refuses these; here a caller may mean well
         log.warning("%s: ignored", ignored)
     env = _env(config, course if isinstance(course, EnvConfig) else None, render_mode)

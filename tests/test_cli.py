@@ -96,6 +96,7 @@ def test_evaluate_records_the_depth_cnns_precision_and_says_when_a_resume_mixes_
     assert f"depth CNN ran in {here} with fp32-ELSEWHERE" in caplog.text
     assert json.loads(settings.read_text())["depth_precisions"] == [here, "fp32-ELSEWHERE"]
     assert json.loads(out.read_text())["depth_precision"] == "fp32-ELSEWHERE"  # the precision of this run
+    assert json.loads(out.read_text())["depth_precisions"] == [here, "fp32-ELSEWHERE"]  # and of its rows
 
 
 def test_evaluate_rejects_unknown_system(capsys):

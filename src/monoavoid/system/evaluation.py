@@ -191,7 +191,7 @@ def _summarise(rows: list[dict], config: EvaluateConfig, wall_s: float) -> dict:
         "workers": config.workers,
         "backend": config.backend,
         "git_revision": git_revision(),
-        "depth_precision": _depth_precision(config),
+        "depth_precision": _depth_precision(config),  # this run's; `depth_precisions`: every one the rows had
         "definitions": {
             "episode_length": "total 10 Hz steps, over completed episodes",
             "contingency_collision_rate": "collisions among episodes in which the contingency activated at least once",
@@ -430,6 +430,10 @@ def evaluate(config: EvaluateConfig, json_path: str | Path | None = None,
             handle.close()
     rows = [finished[s] for s in seeds]
     summary = _summarise(rows, config, time.perf_counter() - start)
+    if csv_path is not None and summary["depth_precision"] is not None:
+        # the rows may be older than this run, or reused: say every precision that flew them, not only this CPU's
+        saved = read_json(csv_path.with_name(csv_path.name + ".settings.json"), "evaluate into a new --csv")
+        summary["depth_precisions"] = saved.get("depth_precisions") or [summary["depth_precision"]]
     if json_path is not None:
         atomic_write_text(Path(json_path), json_text(summary))
     return summary

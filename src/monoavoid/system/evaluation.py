@@ -287,9 +287,9 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
         # the same system on another CPU, but not the same flights
         precisions = saved.get("depth_precisions") or ["unrecorded"]
         if precision not in precisions:
-            log.warning("%s: resuming rows whose depth CNN ran in %s with %s (another CPU); their flights would "
+            log.warning("%s: resuming rows whose depth CNN ran in %s with %s here (%s); their flights may "
                         "differ in places: evaluate into a new --csv to keep one precision", csv_path,
-                        ", ".join(map(str, precisions)), precision)
+                        ", ".join(map(str, precisions)), precision, _which_cpu(precisions, precision))
         wanted["depth_precisions"] = precisions + [p for p in [precision] if p not in precisions]
     atomic_write_text(path, json.dumps(wanted, indent=2))
 
@@ -344,10 +344,17 @@ def _reused(config: EvaluateConfig, seeds: list[int]) -> tuple[dict[int, dict], 
                     "between, fly them instead", ", ".join(flown_by["git_revisions"]), git_revision())
     here = _depth_precision(config)
     if reused and here is not None and flown_by["depth_precisions"] != [here]:
-        log.warning("reusing episodes whose depth CNN ran in %s with %s here (another CPU): the same system, but "
-                    "their flights would differ in places; fly them instead to keep one precision",
-                    ", ".join(flown_by["depth_precisions"]), here)
+        log.warning("reusing episodes whose depth CNN ran in %s with %s here (%s): the same system, but their "
+                    "flights may differ in places; fly them instead to keep one precision",
+                    ", ".join(flown_by["depth_precisions"]), here, _which_cpu(flown_by["depth_precisions"], here))
     return reused, flown_by
+
+
+def _which_cpu(precisions: list[str], here: str | None) -> str:
+    """Why rows' precisions differ from this run's: another kind of CPU, or rows from before they were recorded."""
+    if set(precisions) - {"unrecorded", here}:
+        return "another kind of CPU"
+    return "some flown before evaluations recorded it"
 
 
 def _add_provenance(csv_path: Path, flown_by: dict[str, list[str]]) -> None:

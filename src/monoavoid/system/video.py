@@ -35,5 +35,6 @@ def _write_mp4(stack: np.ndarray, path: Path, fps: int) -> None:
     with imageio.get_writer(path, fps=fps, codec="libx264", macro_block_size=16, pixelformat="yuv420p",
                             ffmpeg_log_level="error") as writer:
         for frame in stack:
-            # imageio types v2's get_writer as returning the v3 base class; the legacy writer has append_data
-            writer.append_data(frame)  # type: ignore[attr-defined]
+            # imageio before 2.39 types v2's get_writer as returning the v3 base class (no append_data);
+            # later releases type it right, so the ignore must also tolerate being unused
+            writer.append_data(frame)  # type: ignore[attr-defined, unused-ignore]

@@ -72,6 +72,53 @@ def test_a_resume_on_another_course_or_depth_is_refused(tmp_path):
         _refuse_another_recipe(began, checkpoint)
 
 
+def test_a_resume_with_another_n_step_or_replay_capacity_is_refused(tmp_path):
+    from dataclasses import asdict, replace
+
+    import torch
+
+    from monoavoid.policy.training import _refuse_another_recipe
+    from monoavoid.weights_io import save_tensors
+
+    began = TrainPolicyConfig(out_dir=str(tmp_path))
+    checkpoint = tmp_path / "checkpoint.safetensors"
+    save_tensors(checkpoint, {"x": torch.zeros(1)}, {"config": asdict(began)})
+    _refuse_another_recipe(began, checkpoint)  # n 3 resumes as n 3
+    five = TrainPolicyConfig(out_dir=str(tmp_path), rainbow=replace(began.rainbow, n_step=5))
+    with pytest.raises(ValueError, match="--n-step 3; resuming it with another n_step"):
+        _refuse_another_recipe(five, checkpoint)
+    bigger = TrainPolicyConfig(out_dir=str(tmp_path), replay_capacity=300_000)
+    with pytest.raises(ValueError, match=r"--replay-capacity 200000.*; resuming it with another replay_capacity"):
+        _refuse_another_recipe(bigger, checkpoint)
+    older = asdict(began)
+    del older["rainbow"]["n_step"]  # a checkpoint that never said: every run before the flag had n = 3
+    save_tensors(checkpoint, {"x": torch.zeros(1)}, {"config": older})
+    _refuse_another_recipe(began, checkpoint)
+    with pytest.raises(ValueError, match="--n-step 3; resuming it with another n_step"):
+        _refuse_another_recipe(five, checkpoint)
+
+
+def test_train_policy_flags_reach_the_config(monkeypatch):
+    from monoavoid.cli import build_parser
+    from monoavoid.policy import training
+    from monoavoid.policy.agent import RainbowConfig
+
+    received = []
+    monkeypatch.setattr(training, "train_policy", lambda config, progress=None: received.append(config) or {
+        "env_steps": 0, "updates": 0, "episodes": 0, "wall_s": 0.0, "first_80_steps": None})
+    defaults = build_parser().parse_args(["train-policy"])
+    assert (defaults.n_step, defaults.replay_capacity) == (RainbowConfig.n_step, TrainPolicyConfig.replay_capacity)
+    args = build_parser().parse_args(["train-policy", "--n-step", "5", "--replay-capacity", "50000"])
+    assert args.func(args) == 0
+    assert (received[0].rainbow.n_step, received[0].replay_capacity) == (5, 50000)
+    for flags, message in [(["--n-step", "0"], "--n-step must be >= 1"),
+                           (["--replay-capacity", "1999"], "--replay-capacity must be >= 2000")]:
+        with pytest.raises(ValueError, match=message):
+            bad = build_parser().parse_args(["train-policy", *flags])
+            bad.func(bad)
+    assert len(received) == 1
+
+
 def test_a_stage_keeps_the_most_completing_then_the_shortest_evaluation():
     from monoavoid.policy.training import NO_SCORE, selection_score
 

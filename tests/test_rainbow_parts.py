@@ -257,3 +257,28 @@ def test_a_resumed_older_run_keeps_its_stage_optimiser_and_beta_and_a_fine_tune_
     fine_tune = TrainPolicyConfig(penalty_schedule="40:1000", init_weights=str(init), seed=2)
     adopted = _as_the_network_began(fine_tune, tmp_path / "none" / "checkpoint.safetensors")
     assert (adopted.rainbow.v_min, adopted.rainbow.seed) == (-25.0, 2)  # the network's support, the run's seed
+
+
+def test_the_fused_adam_makes_the_per_tensor_update_and_survives_a_restore():
+    """The fused kernel is the same Adam (to rounding); a restored state keeps it fused, not the saved flags."""
+    import torch
+
+    from monoavoid.policy.agent import RainbowAgent, RainbowConfig
+    from monoavoid.weights_io import optimizer_tensors, restore_optimizer
+
+    fused, loop = RainbowAgent(RainbowConfig(v_min=-25.0), 162), RainbowAgent(RainbowConfig(v_min=-25.0), 162)
+    for group in loop.optimizer.param_groups:
+        group["foreach"], group["fused"] = False, None
+    for agent in (fused, loop):
+        for p in agent.online.parameters():
+            p.grad = torch.ones_like(p) * 0.1
+        agent.optimizer.step()
+    for a, b in zip(fused.online.parameters(), loop.online.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
+    tensors, meta = optimizer_tensors(loop.optimizer)  # saved with the per-tensor flags
+    restored = RainbowAgent(RainbowConfig(v_min=-25.0), 162)
+    restore_optimizer(restored.optimizer, tensors, meta)
+    assert restored.optimizer.param_groups[0]["fused"] is None
+    restored.fuse_optimizer()
+    assert restored.optimizer.param_groups[0]["fused"] is True
+    assert restored.optimizer.state_dict()["state"][0]["step"] == 1

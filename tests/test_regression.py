@@ -53,23 +53,34 @@ PAPER_COURSE = {"rl": {"policy_weights": "policy"}, "hybrid-astar": {"policy_wei
 2026-12-22), per system whose defaults moved."""
 
 
+SHIELD_PIN = "hybrid-expert (defaults) on dense"
+"""hybrid-expert as shipped on a course where its shield acts (the paper-street pin never alarms): `dense`, course
+seed SHIELD_PIN_SEED, one of the suite's, where it completes with 3 shield steps and 3 hand-overs (the
+suite's flights, results/suite_he/); pinned with its shield steps."""
+SHIELD_PIN_SEED = 30_000_025
+
+
 def _fly(name: str, seed: int) -> dict:
     import torch
 
     import monoavoid as m
 
+    course = "paper"
+    if name == SHIELD_PIN:
+        name, course, seed = "hybrid-expert" + DEFAULTS, "dense", SHIELD_PIN_SEED
     system = name.removesuffix(DEFAULTS)
     options = {} if name.endswith(DEFAULTS) else PAPER_COURSE.get(system, {})
     threads = torch.get_num_threads()
     if _precision() != "bf16":
         torch.set_num_threads(1)  # as the fp32 pins were recorded
-    env, pilot = m.make_system(system, depth="estimated", **options)
+    env, pilot = m.make_system(system, depth="estimated", course=course, **options)
     try:
         row = m.rollout(env, pilot, seed=seed)
     finally:
         env.close()
         torch.set_num_threads(threads)
-    return {k: row[k] for k in ("outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m")}
+    keys = ("outcome", "steps", "nominal_steps", "contingency_steps", "activations", "final_x_m")
+    return {k: row[k] for k in keys + (("shield_steps",) if course != "paper" else ())}
 
 
 def _precision() -> str:
@@ -122,7 +133,7 @@ if __name__ == "__main__":
 
     pins = _pins()
     seed = pins["seed"]
-    names = [*m.SYSTEMS, *(system + DEFAULTS for system in PAPER_COURSE)]
+    names = [*m.SYSTEMS, *(system + DEFAULTS for system in PAPER_COURSE), SHIELD_PIN]
     pins["by_precision"][_precision()] = {name: _fly(name, seed) for name in names}
     EPISODES.write_text(json.dumps(pins, indent=2) + "\n")
     print(json.dumps(pins["by_precision"][_precision()], indent=2), file=sys.stderr)

@@ -244,3 +244,12 @@ def test_rows_flown_in_another_depth_precision_are_taken_and_said_so(tmp_path, c
     assert f"depth CNN ran in fp32-ELSEWHERE with {depth_precision()} here" in caplog.text
     written = json.loads(target.with_name("rl.csv.settings.json").read_text())
     assert written["depth_precisions"] == [depth_precision(), "fp32-ELSEWHERE"]
+
+
+def test_merged_keeps_order_and_adds_only_what_is_missing():
+    from monoavoid.system.evaluation import merged
+
+    assert merged(["a", "b"], ["b", "c", "c", "a", "d"]) == ["a", "b", "c", "d"]
+    assert merged([], ["x"]) == ["x"]
+    kept = ["a"]
+    assert merged(kept, ["b"]) == ["a", "b"] and kept == ["a"]  # the kept list is not changed in place

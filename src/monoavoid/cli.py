@@ -173,11 +173,18 @@ def _train_policy(args: argparse.Namespace) -> int:
         raise ValueError(f"--lr must be > 0 (e.g. 1e-4), got {args.lr}")
     if not 0 <= args.ema < 1:
         raise ValueError(f"--ema must be in [0, 1) (0: no averaged copy), got {args.ema}")
-    rainbow = RainbowConfig(ema_decay=args.ema, **({} if args.lr is None else {"learning_rate": args.lr}))
+    if args.n_step < 1:
+        raise ValueError(f"--n-step must be >= 1 (1: one-step targets; the paper's Rainbow: 3), got {args.n_step}")
+    if args.replay_capacity < TrainPolicyConfig.learning_starts:
+        raise ValueError(f"--replay-capacity must be >= {TrainPolicyConfig.learning_starts} transitions (learning "
+                         f"starts once the buffer holds that many; default {TrainPolicyConfig.replay_capacity}), "
+                         f"got {args.replay_capacity}")
+    rainbow = RainbowConfig(ema_decay=args.ema, n_step=args.n_step,
+                            **({} if args.lr is None else {"learning_rate": args.lr}))
 
     config = TrainPolicyConfig(depth=args.depth, penalty_schedule=args.penalty_schedule, out_dir=args.out,
                                envs=args.envs, seed=args.seed, eval_every=args.eval_every,
-                               eval_episodes=args.eval_episodes,
+                               eval_episodes=args.eval_episodes, replay_capacity=args.replay_capacity,
                                max_steps=args.steps, init_weights=args.init_weights,
                                rainbow=rainbow, course=args.course, inputs=args.inputs,
                                depth_weights=args.depth_weights)
@@ -730,6 +737,12 @@ def _add_policy_commands(sub) -> None:
                              "ema_*); 0: none")
     policy.add_argument("--depth-weights",
                         help="depth CNN for --depth estimated (name or path; default: the shipped one)")
+    # the defaults are RainbowConfig's and TrainPolicyConfig's (written here: the parser does not import torch;
+    # test_policy_training checks that they agree)
+    policy.add_argument("--n-step", type=int, default=3,
+                        help="steps summed in each return target before bootstrapping (default %(default)s)")
+    policy.add_argument("--replay-capacity", type=int, default=200_000,
+                        help="transitions the prioritised replay keeps (default %(default)s, ~1.3 kB each on disk)")
     _add_course_flag(policy)
     policy.set_defaults(func=_train_policy)
 

@@ -56,6 +56,14 @@ class RainbowAgent:
     def reset_optimizer(self) -> None:
         """A fresh Adam (Rainbow's eps) over the online network."""
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=self.config.learning_rate, eps=1.5e-4)
+        self.fuse_optimizer()
+
+    def fuse_optimizer(self) -> None:
+        """Adam's fused CPU kernel: the same update as the per-tensor loop (to rounding) in one call; with the
+        foreach averaging and clipping, a whole update 1.16x faster (docs/benchmarks.md). Call again after loading
+        a saved state: a checkpoint's param groups carry the flags they were saved with."""
+        for group in self.optimizer.param_groups:
+            group["foreach"], group["fused"] = None, True
 
     def q_values(self, features: torch.Tensor, net: RainbowNet | None = None) -> torch.Tensor:
         probs = (net or self.online)(features)  # [B, A, atoms]
@@ -96,7 +104,7 @@ class RainbowAgent:
         loss = (torch.from_numpy(weights) * per_sample).mean()
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(self.online.parameters(), 10.0)
+        torch.nn.utils.clip_grad_norm_(self.online.parameters(), 10.0, foreach=True)
         self.optimizer.step()
         replay.update_priorities(index, per_sample.detach().numpy())
         self.update_ema()
@@ -110,9 +118,8 @@ class RainbowAgent:
     def update_ema(self) -> None:
         if self.ema is None:
             return
-        decay = self.config.ema_decay
-        for averaged, online in zip(self.ema.parameters(), self.online.parameters(), strict=True):
-            averaged.mul_(decay).add_(online, alpha=1 - decay)
+        # w <- w + (1 - d) (w_online - w) = d w + (1 - d) w_online, every tensor in one call
+        torch._foreach_lerp_(list(self.ema.parameters()), list(self.online.parameters()), 1 - self.config.ema_decay)
 
     def reset_ema(self) -> None:
         """The average restarts at the online network (a new stage starts from a loaded policy)."""

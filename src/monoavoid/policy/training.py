@@ -287,8 +287,10 @@ def _as_the_network_began(config: TrainPolicyConfig, checkpoint: Path) -> TrainP
     return resumed
 
 
-RESUME_KEEPS = ("course", "depth", "depth_weights", "inputs")
-"""What a resumed run must train on as it began: its replay and its snapshots' sidecars are of these."""
+RESUME_KEEPS = ("course", "depth", "depth_weights", "inputs", "replay_capacity")
+"""What a resumed run must train on as it began: its replay and its snapshots' sidecars are of these (and its
+saved replay buffer is of that capacity). The n of its n-step targets too (`RainbowConfig.n_step`)."""
+N_STEP_BEFORE_THE_FLAG = 3  # every run before `--n-step` trained with n = 3
 
 
 def _refuse_another_recipe(config: TrainPolicyConfig, checkpoint: Path) -> None:
@@ -310,10 +312,15 @@ def _refuse_another_recipe(config: TrainPolicyConfig, checkpoint: Path) -> None:
         return bool(old == new)
 
     changed = [key for key in RESUME_KEEPS if not same(key)]
+    # the replay's targets are n-step returns: another n would mix two kinds of target in one buffer
+    n_step = saved.get("rainbow", {}).get("n_step", N_STEP_BEFORE_THE_FLAG)
+    if n_step != config.rainbow.n_step:
+        changed.append("n_step")
     if not changed and "course_config" in meta and meta["course_config"] != course_values(config.course):
         changed = ["course (its file's values have changed)"]
     if changed:
-        began = ", ".join(f"--{k.replace('_', '-')} {saved.get(k)}" for k in RESUME_KEEPS if k in saved)
+        began = ", ".join([f"--{k.replace('_', '-')} {saved.get(k)}" for k in RESUME_KEEPS if k in saved]
+                          + [f"--n-step {n_step}"])
         raise ValueError(f"{checkpoint.parent} began with {began}; resuming it with another {changed[0]} would mix "
                          "two recipes in one run: give the same, or another --out for a new run")
 
@@ -353,6 +360,7 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
             else:  # a checkpoint from before the averaged copy
                 agent.reset_ema()
         restore_optimizer(agent.optimizer, tensors, meta["optimizer"])
+        agent.fuse_optimizer()
         for group in agent.optimizer.param_groups:  # the configured rate, not the saved one (train-policy --lr)
             group["lr"] = config.rainbow.learning_rate
         state = meta["state"]

@@ -282,7 +282,7 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
         if revision not in flown_by:
             log.warning("%s: resuming rows flown at revision(s) %s with revision %s; if the code that flies changed "
                         "in between, evaluate into a new --csv", csv_path, ", ".join(flown_by), revision)
-        wanted["git_revisions"] = flown_by + [r for r in [revision] if r not in flown_by]
+        wanted["git_revisions"] = merged(flown_by, [revision])
         # likewise the depth CNN's precision (bf16, or fp32 of an instruction set): rows of another one are
         # the same system on another CPU, but not the same flights
         precisions = saved.get("depth_precisions") or ["unrecorded"]
@@ -290,8 +290,13 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
             log.warning("%s: resuming rows whose depth CNN ran in %s with %s here (%s); their flights may "
                         "differ in places: evaluate into a new --csv to keep one precision", csv_path,
                         ", ".join(map(str, precisions)), precision, _which_cpu(precisions, precision))
-        wanted["depth_precisions"] = precisions + [p for p in [precision] if p not in precisions]
+        wanted["depth_precisions"] = merged(precisions, [precision])
     atomic_write_text(path, json.dumps(wanted, indent=2))
+
+
+def merged(kept: list, new: list) -> list:
+    """`kept` then the values of `new` it lacks, in order (the revisions or precisions that flew a file's rows)."""
+    return list(kept) + [v for i, v in enumerate(new) if v not in kept and v not in new[:i]]
 
 
 def _depth_precision(config: EvaluateConfig) -> str | None:
@@ -338,7 +343,7 @@ def _reused(config: EvaluateConfig, seeds: list[int]) -> tuple[dict[int, dict], 
             log.info("%s: %d episode(s) taken (no hand-over or shield step: the same flights)", source, len(rows))
             reused |= rows
             for key, values in (("git_revisions", revisions), ("depth_precisions", precisions)):
-                flown_by[key] += [v for v in values if v not in flown_by[key]]
+                flown_by[key] = merged(flown_by[key], values)
     if reused and git_revision() not in flown_by["git_revisions"]:
         log.warning("reusing episodes flown at revision(s) %s with revision %s; if the code that flies changed in "
                     "between, fly them instead", ", ".join(flown_by["git_revisions"]), git_revision())
@@ -362,8 +367,7 @@ def _add_provenance(csv_path: Path, flown_by: dict[str, list[str]]) -> None:
     path = csv_path.with_name(csv_path.name + ".settings.json")
     saved = read_json(path, "evaluate into a new --csv")
     for key, values in flown_by.items():
-        kept = saved.get(key) or []
-        saved[key] = kept + [v for v in values if v not in kept]
+        saved[key] = merged(saved.get(key) or [], values)
     atomic_write_text(path, json.dumps(saved, indent=2))
 
 

@@ -296,7 +296,7 @@ def test_frames_of_unknown_label_are_kept_for_history_but_never_trained_or_score
     assert observed.known.all()
     # The unknown frames stay as the earlier frames of the known ones after them: a 2-frame predictor's input at
     # step 25 of a completed episode holds step 15's (unlabelled) frame, and it trains on the known frames.
-    from monoavoid.safety.history import stacked_features
+    from monoavoid.features import stacked_features
 
     first_completed = np.flatnonzero(data.episode == 101)
     stacked = stacked_features(data.features, data.step, (10,))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from monoavoid.safety.history import FrameHistory, check_history, stacked_features
+from monoavoid.features import FrameHistory, check_history, stacked_features
 from monoavoid.safety.network import CollisionNet
 
 

@@ -90,7 +90,14 @@ def test_a_resume_with_another_n_step_or_replay_capacity_is_refused(tmp_path):
     bigger = TrainPolicyConfig(out_dir=str(tmp_path), replay_capacity=300_000)
     with pytest.raises(ValueError, match=r"--replay-capacity 200000.*; resuming it with another replay_capacity"):
         _refuse_another_recipe(bigger, checkpoint)
+    remembering = TrainPolicyConfig(out_dir=str(tmp_path), history=(3,))
+    with pytest.raises(ValueError, match=r"--history none.*; resuming it with another history"):
+        _refuse_another_recipe(remembering, checkpoint)
+    save_tensors(checkpoint, {"x": torch.zeros(1)}, {"config": asdict(remembering) | {"history": [3]}})  # as JSON
+    _refuse_another_recipe(remembering, checkpoint)
+    save_tensors(checkpoint, {"x": torch.zeros(1)}, {"config": asdict(began)})
     older = asdict(began)
+    del older["history"]  # before --history: one frame
     del older["rainbow"]["n_step"]  # a checkpoint that never said: every run before the flag had n = 3
     save_tensors(checkpoint, {"x": torch.zeros(1)}, {"config": older})
     _refuse_another_recipe(began, checkpoint)
@@ -108,11 +115,13 @@ def test_train_policy_flags_reach_the_config(monkeypatch):
         "env_steps": 0, "updates": 0, "episodes": 0, "wall_s": 0.0, "first_80_steps": None})
     defaults = build_parser().parse_args(["train-policy"])
     assert (defaults.n_step, defaults.replay_capacity) == (RainbowConfig.n_step, TrainPolicyConfig.replay_capacity)
-    args = build_parser().parse_args(["train-policy", "--n-step", "5", "--replay-capacity", "50000"])
+    assert defaults.history == TrainPolicyConfig.history
+    args = build_parser().parse_args(["train-policy", "--n-step", "5", "--replay-capacity", "50000", "--history", "3"])
     assert args.func(args) == 0
-    assert (received[0].rainbow.n_step, received[0].replay_capacity) == (5, 50000)
+    assert (received[0].rainbow.n_step, received[0].replay_capacity, received[0].history) == (5, 50000, (3,))
     for flags, message in [(["--n-step", "0"], "--n-step must be >= 1"),
-                           (["--replay-capacity", "1999"], "--replay-capacity must be >= 2000")]:
+                           (["--replay-capacity", "1999"], "--replay-capacity must be >= 2000"),
+                           (["--history", "0"], "history offsets are whole numbers of steps >= 1")]:
         with pytest.raises(ValueError, match=message):
             bad = build_parser().parse_args(["train-policy", *flags])
             bad.func(bad)

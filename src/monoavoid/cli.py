@@ -187,7 +187,7 @@ def _train_policy(args: argparse.Namespace) -> int:
                                eval_episodes=args.eval_episodes, replay_capacity=args.replay_capacity,
                                max_steps=args.steps, init_weights=args.init_weights,
                                rainbow=rainbow, course=args.course, inputs=args.inputs,
-                               depth_weights=args.depth_weights)
+                               history=args.history, depth_weights=args.depth_weights)
     summary = train_policy(config, progress=print)
     print(json.dumps({k: summary[k] for k in ("env_steps", "updates", "episodes", "wall_s", "first_80_steps")},
                      indent=2))
@@ -743,6 +743,9 @@ def _add_policy_commands(sub) -> None:
                         help="steps summed in each return target before bootstrapping (default %(default)s)")
     policy.add_argument("--replay-capacity", type=int, default=200_000,
                         help="transitions the prioritised replay keeps (default %(default)s, ~1.3 kB each on disk)")
+    policy.add_argument("--history", default="none", type=_history,
+                        help="earlier frames to read too, in steps back (e.g. 3: 0.3 s, how far a mover has "
+                             "moved); 'none': the paper's single frame")
     _add_course_flag(policy)
     policy.set_defaults(func=_train_policy)
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from monoavoid.features import check_policy_inputs, policy_features
+from monoavoid.features import FrameHistory, check_policy_inputs, policy_features
 from monoavoid.policy.network import RainbowNet
 from monoavoid.registry import load_weights
 from monoavoid.sim.actions import paper_velocity_action
@@ -18,7 +18,11 @@ TRAIN_COMMAND = ("monoavoid train-policy --depth true|estimated --penalty-schedu
 
 
 class RLPilot:
-    """`act(obs)` -> the velocity env action of the paper action with the highest expected return."""
+    """`act(obs)` -> the velocity env action of the paper action with the highest expected return.
+
+    A policy trained with earlier frames (`train-policy --history`) keeps its episode's frames: ask it once per
+    step (`act`, `paper_action` or `expected_returns`), `observe` on steps somebody else flies, `reset` between
+    episodes. Without a history every call reads only `obs`."""
 
     def __init__(self, weights: str | Path = "policy", depth_key: str = "depth") -> None:
         """`weights`: a registered name (`monoavoid.list_weights("rainbow policy")`) or a .safetensors path."""
@@ -29,7 +33,9 @@ class RLPilot:
         self.support = torch.linspace(-25.0 if v_min is None else v_min, rainbow.get("v_max", 35.0),
                                       rainbow.get("atoms", 51))
         self.inputs = config.get("inputs", "paper")  # what it was trained to read (policies before issue 18: paper)
-        self.net = RainbowNet(check_policy_inputs(self.inputs), atoms=len(self.support))
+        self.frames = FrameHistory(config.get("history", ()))  # policies before --history read one frame
+        self.net = RainbowNet(check_policy_inputs(self.inputs) * (1 + len(self.frames.history)),
+                              atoms=len(self.support))
         try:
             self.net.load_state_dict(loaded.tensors)
         except RuntimeError as error:
@@ -41,12 +47,17 @@ class RLPilot:
         self.sidecar = loaded.sidecar
 
     def reset(self, seed: int | None = None) -> None:
-        pass
+        self.frames.reset()
+
+    def observe(self, obs: dict[str, np.ndarray]) -> None:
+        """A step flown by another controller: its frame joins the history (nothing else happens)."""
+        self.frames.push(policy_features(obs[self.depth_key], obs, self.inputs))
 
     @torch.no_grad()
     def expected_returns(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """(4,) float32: each paper action's expected return under the C51 distribution, sum_i z_i p_i."""
-        features = torch.from_numpy(policy_features(obs[self.depth_key], obs, self.inputs))[None]
+        self.observe(obs)
+        features = torch.from_numpy(self.frames.stacked())[None]
         return (self.net(features) * self.support).sum(-1)[0].numpy()  # [4]
 
     def paper_action(self, obs: dict[str, np.ndarray]) -> int:

@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from monoavoid.features import check_policy_inputs, policy_features
+from monoavoid.features import FrameHistory, check_history, check_policy_inputs, policy_features
 from monoavoid.policy.agent import RainbowAgent, RainbowConfig
 from monoavoid.policy.replay import PrioritizedReplay
 from monoavoid.sim.rollout import rollout
@@ -95,6 +95,9 @@ class TrainPolicyConfig:
     inputs: str = "paper"
     """What the network reads (`monoavoid.features.POLICY_INPUTS`): "paper", the 160-vector; "track", + the
     distances to the track's edges (for a course family whose track width varies)."""
+    history: tuple[int, ...] = ()
+    """Earlier frames the network reads beside the current one, in steps back (`monoavoid.features`, as
+    the collision predictor's): one frame cannot show how fast a crossing person moves. (): the paper's."""
 
     def __post_init__(self) -> None:
         worst = max(penalty for penalty, _ in parse_schedule(self.penalty_schedule))
@@ -108,6 +111,7 @@ class TrainPolicyConfig:
                         -rainbow.v_min, -rainbow.v_min)
         object.__setattr__(self, "rainbow", rainbow)
         check_policy_inputs(self.inputs)
+        object.__setattr__(self, "history", check_history(self.history))
         if self.depth not in ("true", "estimated"):
             raise ValueError(f"depth must be 'true' or 'estimated', got {self.depth!r}")
         if self.envs < 1:
@@ -170,11 +174,33 @@ class _DepthSource:
         return policy_features(depth, obs, self.inputs)
 
 
+class _EnvHistories:
+    """Each env worker's episode so far, for a network that reads earlier frames (`history`): `push` the
+    workers' newest frames, get what the network reads; `finish` an episode with its last frame."""
+
+    def __init__(self, history: tuple[int, ...], envs: int) -> None:
+        self.frames = [FrameHistory(history) for _ in range(envs)]
+
+    def push(self, frames: np.ndarray) -> np.ndarray:
+        """[envs, F] newest frames -> [envs, F * (1 + len(history))]."""
+        for history, frame in zip(self.frames, frames, strict=True):
+            history.push(frame)
+        return np.stack([history.stacked() for history in self.frames])
+
+    def finish(self, env: int, last_frame: np.ndarray) -> np.ndarray:
+        """The stacked vector of an episode's last frame; the worker's next push starts a new episode."""
+        history = self.frames[env]
+        history.push(last_frame)
+        stacked = history.stacked()
+        history.reset()
+        return stacked
+
+
 _EVAL_WORKER: dict = {}
 
 
 def _init_eval_worker(depth: str, depth_weights: str | None, penalty: float, atoms: int, course: str,
-                      inputs: str) -> None:
+                      inputs: str, history: tuple[int, ...] = ()) -> None:
     import monoavoid  # noqa: F401 - GL backend in the worker
     from monoavoid.policy.network import RainbowNet
     from monoavoid.sim.env import StreetCourseEnv
@@ -185,22 +211,25 @@ def _init_eval_worker(depth: str, depth_weights: str | None, penalty: float, ato
         from monoavoid.perception.estimator import with_estimated_depth
 
         env = with_estimated_depth(env, depth_weights)
-    _EVAL_WORKER.update(env=env, source=_DepthSource(depth, depth_weights, inputs, in_env=True),
-                        net=RainbowNet(check_policy_inputs(inputs), atoms=atoms))
+    _EVAL_WORKER.update(env=env, source=_DepthSource(depth, depth_weights, inputs, in_env=True), history=history,
+                        net=RainbowNet(check_policy_inputs(inputs) * (1 + len(history)), atoms=atoms))
 
 
 class _GreedyPilot:
     """The online network, noise off, as a pilot of the discrete env: the action of highest expected return."""
 
-    def __init__(self, net: torch.nn.Module, support: torch.Tensor, source: _DepthSource) -> None:
+    def __init__(self, net: torch.nn.Module, support: torch.Tensor, source: _DepthSource,
+                 history: tuple[int, ...] = ()) -> None:
         self.net, self.support, self.source = net, support, source
+        self.frames = FrameHistory(history)
 
     def reset(self, seed: int | None = None) -> None:
-        pass
+        self.frames.reset()
 
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray]) -> int:
-        features = torch.from_numpy(self.source.features({k: v[None] for k, v in obs.items()}))
+        self.frames.push(self.source.features({k: v[None] for k, v in obs.items()})[0])
+        features = torch.from_numpy(self.frames.stacked())[None]
         return int((self.net(features) * self.support).sum(-1).argmax(dim=1)[0])
 
 
@@ -209,7 +238,7 @@ def _eval_episode(task: tuple[int, dict, list[float]]) -> tuple[str, int]:
     env, source, net = _EVAL_WORKER["env"], _EVAL_WORKER["source"], _EVAL_WORKER["net"]
     net.load_state_dict(weights)
     net.set_noise(False)
-    row = rollout(env, _GreedyPilot(net, torch.tensor(support), source), seed)
+    row = rollout(env, _GreedyPilot(net, torch.tensor(support), source, _EVAL_WORKER["history"]), seed)
     return row["outcome"], row["steps"]
 
 
@@ -225,7 +254,7 @@ def greedy_evaluation(agent: RainbowAgent, config: TrainPolicyConfig, penalty: f
     context = mp.get_context("spawn")
     with context.Pool(min(config.envs, episodes), initializer=_init_eval_worker,
                       initargs=(config.depth, config.depth_weights, penalty, len(support), config.course,
-                                config.inputs)) as pool:
+                                config.inputs, config.history)) as pool:
         results = pool.map(_eval_episode, [(seed + i, weights, support) for i in range(episodes)], chunksize=1)
     outcomes = [o for o, _ in results]
     completed = [n for o, n in results if o == "completed"]
@@ -287,7 +316,7 @@ def _as_the_network_began(config: TrainPolicyConfig, checkpoint: Path) -> TrainP
     return resumed
 
 
-RESUME_KEEPS = ("course", "depth", "depth_weights", "inputs", "replay_capacity")
+RESUME_KEEPS = ("course", "depth", "depth_weights", "inputs", "replay_capacity", "history")
 """What a resumed run must train on as it began: its replay and its snapshots' sidecars are of these (and its
 saved replay buffer is of that capacity). The n of its n-step targets too (`RainbowConfig.n_step`)."""
 N_STEP_BEFORE_THE_FLAG = 3  # every run before `--n-step` trained with n = 3
@@ -307,6 +336,8 @@ def _refuse_another_recipe(config: TrainPolicyConfig, checkpoint: Path) -> None:
 
     def same(key: str) -> bool:
         old, new = saved.get(key, asdict(config)[key]), asdict(config)[key]
+        if key == "history":  # JSON keeps the tuple as a list
+            old, new = tuple(old), tuple(new)
         if key == "depth_weights" and old is not None and new is not None:
             return _resolved(old) == _resolved(new)
         return bool(old == new)
@@ -319,8 +350,13 @@ def _refuse_another_recipe(config: TrainPolicyConfig, checkpoint: Path) -> None:
     if not changed and "course_config" in meta and meta["course_config"] != course_values(config.course):
         changed = ["course (its file's values have changed)"]
     if changed:
-        began = ", ".join([f"--{k.replace('_', '-')} {saved.get(k)}" for k in RESUME_KEEPS if k in saved]
-                          + [f"--n-step {n_step}"])
+        def flag(key: str) -> str:
+            value = saved.get(key)
+            if key == "history":  # as --history takes it
+                value = ",".join(str(v) for v in value) or "none"
+            return f"--{key.replace('_', '-')} {value}"
+
+        began = ", ".join([flag(k) for k in RESUME_KEEPS if k in saved] + [f"--n-step {n_step}"])
         raise ValueError(f"{checkpoint.parent} began with {began}; resuming it with another {changed[0]} would mix "
                          "two recipes in one run: give the same, or another --out for a new run")
 
@@ -342,7 +378,7 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
     out = Path(config.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stages = parse_schedule(config.penalty_schedule)
-    inputs = check_policy_inputs(config.inputs)
+    inputs = check_policy_inputs(config.inputs) * (1 + len(config.history))  # the stacked vector's length
     checkpoint = out / "checkpoint.safetensors"
     _refuse_another_recipe(config, checkpoint)
     config = _as_the_network_began(config, checkpoint)
@@ -419,7 +455,8 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
                                          context="spawn",
                                          autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         obs, _ = envs.reset(seed=[config.seed * 100_000 + state["episodes"] + i for i in range(config.envs)])
-        features = source.features(obs)
+        histories = _EnvHistories(config.history, config.envs)
+        features = histories.push(source.features(obs))
         # pending (features, action, reward) per env for n-step
         windows: list[deque[tuple[np.ndarray, int, float]]] = [deque() for _ in range(config.envs)]
         episode_return = np.zeros(config.envs)
@@ -438,13 +475,15 @@ def train_policy(config: TrainPolicyConfig, progress: Callable[[str], None] | No
                         writer.add_scalar("losses/loss", stats["loss"], state["env_steps"])
                         writer.add_scalar("charts/q_mean", stats["q_mean"], state["env_steps"])
                 obs, rewards, terminated, truncated, infos = envs.step_wait()
-                next_features = source.features(obs)
                 done = terminated | truncated
+                # a finished episode's last frame, before its worker's history starts the next episode
+                finals = {int(d): histories.finish(int(d), source.features(
+                    {k: v[None] for k, v in infos["final_obs"][d].items()})[0])
+                    for d in (np.flatnonzero(done) if "final_obs" in infos else ())}
+                next_features = histories.push(source.features(obs))
                 final = next_features.copy()
-                if "final_obs" in infos:
-                    for d in np.flatnonzero(done):
-                        final_obs = {k: v[None] for k, v in infos["final_obs"][d].items()}
-                        final[d] = source.features(final_obs)[0]
+                for d, frame in finals.items():
+                    final[d] = frame
                 for i in range(config.envs):
                     windows[i].append((features[i], int(actions[i]), float(rewards[i])))
                     episode_return[i] += rewards[i]

@@ -6,7 +6,7 @@ with the one-hot of the action the pilot intends (32 + 4), -> 32 -> 32 -> 32 (Le
 (no collision, collision); softmax gives P(collision within the next 10 steps).
 
 `history` (default empty: the paper's network) widens the input to the current and earlier frames
-(safety/history.py says why). `inputs="track"` makes each frame the course-family policy's 162-vector: the
+(features.py, "Earlier frames", says why). `inputs="track"` makes each frame the course-family policy's 162-vector: the
 160-vector and the drone's distance to either track edge (features.POLICY_INPUTS), for a predictor warning of
 leaving a track whose width it cannot otherwise know. `CollisionEnsemble` averages the probabilities of several
 such networks trained
@@ -19,8 +19,7 @@ from typing import cast
 import torch
 from torch import nn
 
-from monoavoid.features import check_policy_inputs
-from monoavoid.safety.history import check_history
+from monoavoid.features import check_history, check_policy_inputs
 from monoavoid.sim.actions import PaperAction
 
 ACTIONS = len(PaperAction)

@@ -7,9 +7,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from monoavoid.features import policy_features
+from monoavoid.features import FrameHistory, policy_features
 from monoavoid.registry import load_weights
-from monoavoid.safety.history import FrameHistory
 from monoavoid.safety.network import ACTIONS, AnyCollisionNet, CollisionEnsemble, CollisionNet
 from monoavoid.sim.actions import nearest_paper_action
 from monoavoid.weights_io import WeightsError

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from monoavoid.features import check_policy_inputs, with_track_edges
+from monoavoid.features import check_history, check_policy_inputs, stacked_features, with_track_edges
 from monoavoid.registry import DEPTH_TRAINED_ON, registered_name
 from monoavoid.safety.data import (
     BACKFILL_SCRIPT,
@@ -32,7 +32,6 @@ from monoavoid.safety.data import (
     check_track_width,
     load_collision_data,
 )
-from monoavoid.safety.history import check_history, stacked_features
 from monoavoid.safety.metrics import natural_balance, paper_protocol
 from monoavoid.safety.network import AnyCollisionNet, CollisionEnsemble, CollisionNet
 from monoavoid.weights_io import (
@@ -72,7 +71,7 @@ class TrainCollisionConfig:
     """Which validation figure keeps the best checkpoint: "protocol_f1" (the paper's balanced batches, the figure
     Table 5 reports; it favours recall at the 0.5 threshold) or "average_precision" (ranking on every frame)."""
     history: tuple[int, ...] = ()
-    """Earlier frames the network also reads, in steps before the current one (safety/history.py);
+    """Earlier frames the network also reads, in steps before the current one (features.py, "Earlier frames");
     () is the paper's single-frame network."""
     members: int = 1
     """1: one network. More: an ensemble of that many, initialised and batched with seeds seed, seed+1, ... and

@@ -21,6 +21,7 @@ and the loader leaves them out of training and validation).
 
 from __future__ import annotations
 
+import copy
 from collections import deque
 from typing import Any
 
@@ -39,9 +40,11 @@ SKIPPED = CF_SKIPPED
 
 def counterfactual_failure(env: Any, nominal: Any, intended: Any, horizon: int = HORIZON_STEPS) -> tuple[bool, int]:
     """From the env's current state: fly `intended`, then `nominal.act` for up to `horizon` steps in all; whether
-    that ends in a failure, and the env steps it cost. The env is restored to where it was."""
+    that ends in a failure, and the env steps it cost. The env is restored to where it was, and so are the
+    earlier frames of a pilot that keeps them (`RLPilot` trained with `--history`)."""
     base = env.unwrapped
     mark = base.snapshot()
+    frames = copy.deepcopy(getattr(nominal, "frames", None))
     base.set_contingency_active(False)
     action, steps, failed = intended, 0, False
     try:
@@ -54,6 +57,8 @@ def counterfactual_failure(env: Any, nominal: Any, intended: Any, horizon: int =
             action = nominal.act(obs)
     finally:
         base.restore(mark)
+        if frames is not None:
+            nominal.frames = frames
     return failed, steps
 
 

@@ -37,7 +37,8 @@ SHIELD = "shield"  # the controller of a step the shield flew (a nominal step fo
 
 class CollisionPredictor(Protocol):
     """`probability` on the steps the nominal pilot proposes an action. A predictor that remembers earlier
-    frames also has `observe(obs)`, called on the steps the contingency flies, and `reset()` between episodes."""
+    frames also has `observe(obs)`, called on the steps the contingency flies, and `reset()` between episodes
+    (so does a nominal pilot that remembers them: `RLPilot` trained with `--history`)."""
 
     def probability(self, obs: dict[str, np.ndarray], action: np.ndarray) -> float: ...
 
@@ -162,8 +163,9 @@ class HybridPilot:
                 return intended
         else:
             p = float("nan")
-            if hasattr(self.predictor, "observe"):
-                self.predictor.observe(obs)  # its earlier frames stay this episode's own
+            for part in (self.predictor, self.nominal):  # their earlier frames stay this episode's own
+                if hasattr(part, "observe"):
+                    part.observe(obs)
         action = self.contingency.act(obs)
         self._contingency_steps += 1
         self.controller = "contingency"

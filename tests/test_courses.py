@@ -191,6 +191,16 @@ def test_evaluate_suite_writes_a_table_per_course_on_paired_seeds(tmp_path):
     for name in ("paper", "narrow"):
         rows = (tmp_path / f"straight_{name}.csv").read_text().splitlines()[1:]
         assert [row.split(",")[0] for row in rows] == ["30000000", "30000001", "30000002"]  # the same seeds
+    # A later invocation for other courses into the same folder keeps the earlier ones in its table ...
+    assert main(["evaluate-suite", "--system", "straight", "--depth", "true", "--episodes", "3", "--workers", "1",
+                 "--courses", "paper", "dusk", "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "straight_suite.json").read_text())
+    assert list(result["per_course"]) == ["paper", "dusk", "narrow"]
+    assert "| narrow | 3 |" in (tmp_path / "straight_suite.md").read_text()
+    # ... but not those flown with other settings (here: fewer courses a course)
+    assert main(["evaluate-suite", "--system", "straight", "--depth", "true", "--episodes", "2", "--workers", "1",
+                 "--courses", "paper", "--out", str(tmp_path)]) == 0
+    assert list(json.loads((tmp_path / "straight_suite.json").read_text())["per_course"]) == ["paper"]
 
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "docs" / "example_course.toml"

@@ -8,6 +8,7 @@ The suite's seeds (SUITE_SEED + i) are used by no training run and by no other t
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 from collections.abc import Callable
@@ -148,6 +149,11 @@ def evaluate_suite(config: SuiteConfig, progress: Callable[[str], None] | None =
                                                   csv_path=str(stem.with_suffix(".csv")), backend=config.backend,
                                                   address=config.address, reuse=reuse), stem.with_suffix(".json"))
         outcomes[name] = _outcomes(stem.with_suffix(".csv"), {config.seed + i for i in range(config.episodes)})
+    for name, summary in _earlier_courses(config, set(summaries)).items():
+        if progress:
+            progress(f"{system} on {name}: kept from an earlier evaluate-suite into {out}")
+        summaries[name] = summary
+        outcomes[name] = _outcomes(out / f"{system}_{name}.csv", {config.seed + i for i in range(config.episodes)})
     reference = _stem(config.courses[0])
     changes = {name: paired_change(outcomes[reference], outcomes[name]) for name in summaries}
     table = suite_table(system, summaries, changes)
@@ -159,6 +165,31 @@ def evaluate_suite(config: SuiteConfig, progress: Callable[[str], None] | None =
               "per_course": {name: _course_figures(summaries[name], changes[name]) for name in summaries}}
     atomic_write_text(out / f"{system}_suite.json", json_text(result))
     return result
+
+
+def _earlier_courses(config: SuiteConfig, flown: set[str]) -> dict[str, dict]:
+    """Suite courses this invocation did not fly whose summaries an earlier invocation left in the same folder,
+    with the same system settings, courses and seeds: the table and plot keep them (before, an invocation for
+    a few courses rewrote them with those courses only)."""
+    out, system = Path(config.out_dir), config.system.system
+    wanted = {k: v for k, v in json.loads(json_text(asdict(config.system))).items() if k != "course"}
+    kept = {}
+    for name in SUITE:
+        path = out / f"{system}_{name}.json"
+        if name in flown or not path.exists() or not path.with_suffix(".csv").exists():
+            continue
+        try:
+            summary = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            log.warning("%s is not JSON: left out of the suite table", path)
+            continue
+        theirs = {k: v for k, v in summary.get("system_config", {}).items() if k != "course"}
+        if theirs == wanted and (summary.get("episodes"), summary.get("seed")) == (config.episodes, config.seed):
+            kept[name] = summary
+        else:
+            log.warning("%s was flown with other settings (system, episodes or seeds): left out of the suite table",
+                        path)
+    return kept
 
 
 def _course_figures(summary: dict, change: tuple[float, float]) -> dict:

@@ -7,6 +7,7 @@ import copy
 
 import numpy as np
 import pytest
+import torch
 
 from monoavoid.safety.data import CF_SKIPPED, load_collision_data
 from monoavoid.sim.env import StreetCourseEnv
@@ -317,3 +318,65 @@ def test_a_hybrid_with_a_shield_is_refused_as_a_data_collector():
 
     with pytest.raises(ValueError, match="shield off"):
         fly_hybrid_and_record(None, Shielded(), seed=0, key="depth")
+
+
+class _ActionOfTheFrameTwoBack(torch.nn.Module):
+    """A stand-in RainbowNet for a pilot with history (2,): all probability on the top return for paper action
+    (step of the frame two steps back) % 4, read off the stand-in course's depth cell that holds the step."""
+
+    def __init__(self, atoms: int) -> None:
+        super().__init__()
+        self.atoms = atoms
+
+    def forward(self, x):
+        step = torch.round((x[:, 160 + 1] + 1) * 15).long()  # feature_vector: depth 0..30 m -> -1..1
+        probs = torch.zeros(len(x), 4, self.atoms)
+        probs[:, :, 0] = 1.0
+        probs[torch.arange(len(x)), step % 4] = torch.nn.functional.one_hot(torch.tensor(self.atoms - 1),
+                                                                          self.atoms).float()
+        return probs
+
+
+def test_a_pilot_with_earlier_frames_sees_each_frame_once_in_the_hybrids_recorded_flights(tmp_path):
+    """The intended action recorded at every step, contingency-flown ones included, is the pilot's on the
+    episode's own frames, each seen once: asking the pilot again at a contingency step (what the record did for
+    stateless pilots) would add that frame a second time and shift its history by a step."""
+    from dataclasses import asdict
+
+    from monoavoid.policy.network import RainbowNet
+    from monoavoid.policy.pilot import RLPilot
+    from monoavoid.policy.training import TrainPolicyConfig
+    from monoavoid.system.closed_loop import fly_hybrid_and_record
+    from monoavoid.system.hybrid import HybridPilot
+    from monoavoid.weights_io import save_tensors
+
+    save_tensors(tmp_path / "h.safetensors", RainbowNet(160 * 2).state_dict(),
+                 {"config": asdict(TrainPolicyConfig(history=(2,)))})
+    pilot = RLPilot(tmp_path / "h.safetensors")
+    pilot.net = _ActionOfTheFrameTwoBack(len(pilot.support))
+
+    class Scheduled:  # alarms at steps 3, 9 and 16 (the step is in the frame)
+        def probability(self, obs, action):
+            return 0.9 if int(obs["depth"][0, 1]) in (3, 9, 16) else 0.1
+
+    class TwoSteps:
+        finished = False
+
+        def start(self, obs):
+            self.steps, self.finished = 0, False
+
+        def act(self, obs):
+            self.steps += 1
+            self.finished = self.steps == 2
+            return np.array([0.3, float(np.sign(5 - int(obs["depth"][0, 0]))), 0.0], np.float32)
+
+    hybrid = HybridPilot(pilot, Scheduled(), TwoSteps())
+    env = _Lanes()
+    # the first stand-in course the episode lasts 25 steps on (the frame holds the step up to 30)
+    seed = next(s for s in range(200) if len(fly_hybrid_and_record(env, hybrid, s, "depth", counterfactual=False)
+                                             ["step"]) >= 25)
+    for share in (True, False):
+        record = fly_hybrid_and_record(env, hybrid, seed, "depth", horizon=4, share_handover_flight=share)
+        steps = record["step"][:25]
+        assert record["controller"][:25].sum() == 6  # three activations of two steps, with counterfactual flights
+        assert np.array_equal(record["actions"][:25], np.maximum(steps - 2, 0) % 4)

@@ -195,9 +195,20 @@ def test_evaluate_suite_writes_a_table_per_course_on_paired_seeds(tmp_path):
     assert main(["evaluate-suite", "--system", "straight", "--depth", "true", "--episodes", "3", "--workers", "1",
                  "--courses", "paper", "dusk", "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "straight_suite.json").read_text())
-    assert list(result["per_course"]) == ["paper", "dusk", "narrow"]
+    assert list(result["per_course"]) == result["courses"] == ["paper", "narrow", "dusk"]  # the suite's order
     assert "| narrow | 3 |" in (tmp_path / "straight_suite.md").read_text()
-    # ... but not those flown with other settings (here: fewer courses a course)
+    # ... but not those flown with other settings: another system setting, or fewer courses a course
+    assert main(["evaluate-suite", "--system", "straight", "--depth", "true", "--episodes", "3", "--workers", "1",
+                 "--courses", "paper", "--out", str(tmp_path / "other")]) == 0
+    for name in ("narrow", "dusk"):  # rows of the same system on another depth source, as if flown so
+        for suffix in (".json", ".csv", ".csv.settings.json"):
+            text = (tmp_path / f"straight_{name}{suffix}").read_text()
+            (tmp_path / "other" / f"straight_{name}{suffix}").write_text(
+                text.replace('"depth": "true"', '"depth": "estimated"') if name == "dusk" else text)
+    assert main(["evaluate-suite", "--system", "straight", "--depth", "true", "--episodes", "3", "--workers", "1",
+                 "--courses", "paper", "--out", str(tmp_path / "other")]) == 0
+    assert list(json.loads((tmp_path / "other" / "straight_suite.json").read_text())["per_course"]) == \
+        ["paper", "narrow"]
     assert main(["evaluate-suite", "--system", "straight", "--depth", "true", "--episodes", "2", "--workers", "1",
                  "--courses", "paper", "--out", str(tmp_path)]) == 0
     assert list(json.loads((tmp_path / "straight_suite.json").read_text())["per_course"]) == ["paper"]

@@ -139,3 +139,4 @@ def test_a_history_policy_trains_flies_and_a_counterfactual_leaves_its_frames(tm
             np.testing.assert_array_equal(a, b)
     finally:
         env.close()
+

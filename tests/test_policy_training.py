@@ -103,6 +103,8 @@ def test_a_resume_with_another_n_step_or_replay_capacity_is_refused(tmp_path):
     _refuse_another_recipe(began, checkpoint)
     with pytest.raises(ValueError, match="--n-step 3; resuming it with another n_step"):
         _refuse_another_recipe(five, checkpoint)
+    with pytest.raises(ValueError, match="resuming it with another history"):  # it read one frame
+        _refuse_another_recipe(remembering, checkpoint)
 
 
 def test_train_policy_flags_reach_the_config(monkeypatch):

@@ -53,10 +53,18 @@ class RLPilot:
         """A step flown by another controller: its frame joins the history (nothing else happens)."""
         self.frames.push(policy_features(obs[self.depth_key], obs, self.inputs))
 
-    @torch.no_grad()
     def expected_returns(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """(4,) float32: each paper action's expected return under the C51 distribution, sum_i z_i p_i."""
         self.observe(obs)
+        return self._expected_returns()
+
+    def act_again(self) -> np.ndarray:
+        """What `act` gave (or would have given) for the step whose frame is the newest one in the history (it was
+        asked, or shown the frame with `observe`): asking `act` again would add that frame a second time."""
+        return paper_velocity_action(int(np.argmax(self._expected_returns())))
+
+    @torch.no_grad()
+    def _expected_returns(self) -> np.ndarray:
         features = torch.from_numpy(self.frames.stacked())[None]
         return (self.net(features) * self.support).sum(-1)[0].numpy()  # [4]
 

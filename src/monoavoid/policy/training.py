@@ -77,7 +77,8 @@ class TrainPolicyConfig:
     depth_weights: str | None = None
     """Depth CNN weights for `depth="estimated"` (default: the shipped ones)."""
     save_replay: bool = True
-    """Save the replay buffer beside each checkpoint (~1.3 kB per transition), so a resumed run samples as before."""
+    """Save the replay buffer beside each checkpoint (~1.3 kB per transition, times 1 + len(history)), so a resumed
+    run samples as before."""
     max_steps: int | None = None
     """Stop (with a checkpoint to resume from) once this many env steps are done in all; None: the whole schedule."""
     init_weights: str | None = None
@@ -336,8 +337,8 @@ def _refuse_another_recipe(config: TrainPolicyConfig, checkpoint: Path) -> None:
 
     def same(key: str) -> bool:
         old, new = saved.get(key, asdict(config)[key]), asdict(config)[key]
-        if key == "history":  # JSON keeps the tuple as a list
-            old, new = tuple(old), tuple(new)
+        if key == "history":  # JSON keeps the tuple as a list; a run from before the flag read one frame
+            old, new = tuple(saved.get(key, ())), tuple(new)
         if key == "depth_weights" and old is not None and new is not None:
             return _resolved(old) == _resolved(new)
         return bool(old == new)

@@ -89,21 +89,28 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
     cost = 0
     since_activation = 0  # contingency-flown steps since the activation began
     activations = -1  # the hybrid's activation count at the last contingency step
-    # The nominal steps since the last contingency step, at most horizon - 1: (step, snapshot or None, intended).
+    # The nominal steps since the last contingency step, at most horizon - 1: (step, snapshot or None, intended);
+    # a snapshot comes with the pilot's earlier frames of then, for a pilot that keeps them (else None).
     recent: deque[tuple[int, Any, Any]] = deque(maxlen=max(horizon - 1, 0))
 
     def fly(snapshot: Any, intended: Any) -> tuple[bool, int]:
-        """The counterfactual flight of `intended` from `snapshot` (None: from here); the env is left where it was."""
+        """The counterfactual flight of `intended` from `snapshot` (None: from here); the env (and the pilot's
+        earlier frames) are left where they were."""
         nonlocal cost
         if snapshot is None:
             failed, steps = counterfactual_failure(env, nominal, intended, horizon)
         else:
-            here = base.snapshot()
-            base.restore(snapshot)
+            state, frames = snapshot
+            here, frames_here = base.snapshot(), getattr(nominal, "frames", None)
+            base.restore(state)
+            if frames is not None:
+                nominal.frames = frames
             try:
                 failed, steps = counterfactual_failure(env, nominal, intended, horizon)
             finally:  # an error in the flight must not leave the episode in the counterfactual's past
                 base.restore(here)
+                if frames is not None:
+                    nominal.frames = frames_here
         cost += steps
         return failed, steps
 
@@ -115,8 +122,10 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
         # predictor again at once and may hand over anew: that step is where it alarmed, always labelled).
         activation_began = took_over and (step == 0 or not controllers[-1] or hybrid.activations != activations)
         # What the nominal pilot would fly here (the hybrid asked its predictor about exactly this when the
-        # nominal pilot flew; the shipped nominal pilots are stateless, so asking again changes nothing).
-        intended = action if not took_over else nominal.act(obs)
+        # nominal pilot flew). A pilot that keeps earlier frames has seen this step's already (asked, or shown
+        # it by the hybrid): it is asked about its newest frame, not given the frame twice.
+        intended = action if not took_over else (nominal.act_again() if hasattr(nominal, "act_again")
+                                                 else nominal.act(obs))
         features.append(feature_vector(obs[key], obs["kinematics"]))
         half_widths.append(track_half_width_of(obs))
         intended_actions.append(nearest_paper_action(intended))
@@ -128,7 +137,8 @@ def fly_hybrid_and_record(env: Any, hybrid: Any, seed: int, key: str, counterfac
             return
         if not took_over:
             if horizon > 1:
-                recent.append((step, None if share_handover_flight else base.snapshot(), intended))
+                recent.append((step, None if share_handover_flight else
+                               (base.snapshot(), copy.deepcopy(getattr(nominal, "frames", None))), intended))
             return
         activations = hybrid.activations
         since_activation = 0 if activation_began else since_activation + 1

@@ -245,6 +245,34 @@ def resolved_settings(config: EvaluateConfig) -> dict:
             "weights_sha256": digests}
 
 
+def settings_mismatch(csv_path: Path, saved: dict, config: EvaluateConfig, wanted: dict | None = None) -> str | None:
+    """Why the rows of `csv_path`, flown with the `saved` settings (its `.settings.json`), are not what `config`
+    flies (None: they are): a resume refuses them, and `evaluate-suite` leaves such a course out of its table."""
+    wanted = wanted or resolved_settings(config)
+    # A setting added since the rows were flown compares as its default then (what flew them); one the
+    # system never reads is not compared.
+    defaults = {**asdict(SystemConfig()), **RECORDED_SINCE}
+    unused = unused_settings(config.system.system, config.system.trigger)
+    # Since digests are kept, a weights file is compared by its content, not its path: the same networks in
+    # another checkout (a clone elsewhere, CI) resume the rows; older settings compare the paths.
+    by_content = {f"{role}_weights" for role in WEIGHTS_ROLES} if saved.get("weights_sha256") is not None else set()
+    changed = [f"system.{k}" for k in sorted(wanted["system"])
+               if k not in unused | by_content and saved["system"].get(k, defaults.get(k)) != wanted["system"][k]]
+    changed += [key for key in ("seed", "course") if saved.get(key) != json.loads(json.dumps(wanted[key]))]
+    if changed:
+        then = ", ".join(f"{_saved_value(saved, k, defaults)!r}" for k in changed)
+        return (f"{csv_path} was flown with other settings ({', '.join(changed)}: {then}); resume "
+                "with the same settings or evaluate into a new --csv")
+    other = differing_weights(saved.get("weights_sha256"), wanted["weights_sha256"],
+                              tuple(role for role in WEIGHTS_ROLES if f"{role}_weights" not in unused))
+    if other:
+        return (f"{csv_path} was flown with other {', '.join(other)} weights (" + "; ".join(
+            f"{r}_weights: {saved['system'].get(f'{r}_weights')} then, {wanted['system'][f'{r}_weights']} now"
+            for r in other) + "; a file of the same name retrained, or another file); resume with the "
+            "networks that flew it or evaluate into a new --csv")
+    return None
+
+
 def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> None:
     """Keep the settings beside the CSV (`NAME.csv.settings.json`); refuse to resume rows flown otherwise."""
     path = csv_path.with_name(csv_path.name + ".settings.json")
@@ -256,27 +284,9 @@ def _check_settings(csv_path: Path, config: EvaluateConfig, resuming: bool) -> N
             raise ValueError(f"{csv_path} holds rows but no {path.name}, so what flew them is unknown; "
                              "evaluate into a new --csv (or delete this one)")
         saved = read_json(path, f"restore it, or evaluate into a new --csv (or delete {csv_path} and it)")
-        # A setting added since the rows were flown compares as its default then (what flew them); one the
-        # system never reads is not compared.
-        defaults = {**asdict(SystemConfig()), **RECORDED_SINCE}
-        unused = unused_settings(config.system.system, config.system.trigger)
-        # Since digests are kept, a weights file is compared by its content, not its path: the same networks in
-        # another checkout (a clone elsewhere, CI) resume the rows; older settings compare the paths.
-        by_content = {f"{role}_weights" for role in WEIGHTS_ROLES} if saved.get("weights_sha256") is not None else set()
-        changed = [f"system.{k}" for k in sorted(wanted["system"])
-                   if k not in unused | by_content and saved["system"].get(k, defaults.get(k)) != wanted["system"][k]]
-        changed += [key for key in ("seed", "course") if saved.get(key) != json.loads(json.dumps(wanted[key]))]
-        if changed:
-            then = ", ".join(f"{_saved_value(saved, k, defaults)!r}" for k in changed)
-            raise ValueError(f"{csv_path} was flown with other settings ({', '.join(changed)}: {then}); resume "
-                             "with the same settings or evaluate into a new --csv")
-        other = differing_weights(saved.get("weights_sha256"), wanted["weights_sha256"],
-                                  tuple(role for role in WEIGHTS_ROLES if f"{role}_weights" not in unused))
-        if other:
-            raise ValueError(f"{csv_path} was flown with other {', '.join(other)} weights (" + "; ".join(
-                f"{r}_weights: {saved['system'].get(f'{r}_weights')} then, {wanted['system'][f'{r}_weights']} now"
-                for r in other) + "; a file of the same name retrained, or another file); resume with the "
-                "networks that flew it or evaluate into a new --csv")
+        problem = settings_mismatch(csv_path, saved, config, wanted)
+        if problem:
+            raise ValueError(problem)
         # every revision that flew rows is kept; told, not refused: most commits change no flight
         flown_by = saved.get("git_revisions") or ["unrecorded"]
         if revision not in flown_by:

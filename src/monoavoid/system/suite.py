@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from monoavoid.sim.courses import SUITE, course_path, load_course
-from monoavoid.system.evaluation import EvaluateConfig, evaluate, json_text, read_rows
+from monoavoid.system.evaluation import EvaluateConfig, evaluate, json_text, read_rows, settings_mismatch
 from monoavoid.system.systems import SYSTEMS, SystemConfig
 from monoavoid.system.workers import check_backend
 from monoavoid.weights_io import atomic_write_text, git_revision
@@ -155,12 +155,16 @@ def evaluate_suite(config: SuiteConfig, progress: Callable[[str], None] | None =
         summaries[name] = summary
         outcomes[name] = _outcomes(out / f"{system}_{name}.csv", {config.seed + i for i in range(config.episodes)})
     reference = _stem(config.courses[0])
+    # the reference first, then the suite's courses in table order (kept or flown), then other course files
+    order = [reference] + [c for c in SUITE if c in summaries and c != reference] + \
+        [c for c in summaries if c not in SUITE and c != reference]
+    summaries = {name: summaries[name] for name in order}
     changes = {name: paired_change(outcomes[reference], outcomes[name]) for name in summaries}
     table = suite_table(system, summaries, changes)
     atomic_write_text(out / f"{system}_suite.md", table + "\n")
     plot = plot_suite(system, summaries, out / f"{system}_suite.png")
     result = {"system": system, "system_config": asdict(config.system), "episodes": config.episodes,
-              "seed": config.seed, "courses": list(config.courses), "git_revision": git_revision(),
+              "seed": config.seed, "courses": list(summaries), "git_revision": git_revision(),
               "table": table, "plot": str(plot),
               "per_course": {name: _course_figures(summaries[name], changes[name]) for name in summaries}}
     atomic_write_text(out / f"{system}_suite.json", json_text(result))
@@ -168,27 +172,29 @@ def evaluate_suite(config: SuiteConfig, progress: Callable[[str], None] | None =
 
 
 def _earlier_courses(config: SuiteConfig, flown: set[str]) -> dict[str, dict]:
-    """Suite courses this invocation did not fly whose summaries an earlier invocation left in the same folder,
-    with the same system settings, courses and seeds: the table and plot keep them (before, an invocation for
-    a few courses rewrote them with those courses only)."""
+    """Suite courses this invocation did not fly whose rows an earlier invocation left in the same folder, flown
+    with what this one flies (the same resolved settings and weights files, course and first seed, as a resume
+    checks them) and as many courses a course: the table and plot keep them (before, an invocation for a few
+    courses rewrote them with those courses only)."""
     out, system = Path(config.out_dir), config.system.system
-    wanted = {k: v for k, v in json.loads(json_text(asdict(config.system))).items() if k != "course"}
     kept = {}
     for name in SUITE:
-        path = out / f"{system}_{name}.json"
-        if name in flown or not path.exists() or not path.with_suffix(".csv").exists():
+        summary_path, csv_path = out / f"{system}_{name}.json", out / f"{system}_{name}.csv"
+        settings_path = csv_path.with_name(csv_path.name + ".settings.json")
+        if name in flown or not all(p.exists() for p in (summary_path, csv_path, settings_path)):
             continue
         try:
-            summary = json.loads(path.read_text())
-        except json.JSONDecodeError:
-            log.warning("%s is not JSON: left out of the suite table", path)
-            continue
-        theirs = {k: v for k, v in summary.get("system_config", {}).items() if k != "course"}
-        if theirs == wanted and (summary.get("episodes"), summary.get("seed")) == (config.episodes, config.seed):
+            summary, saved = json.loads(summary_path.read_text()), json.loads(settings_path.read_text())
+            problem = settings_mismatch(csv_path, saved, EvaluateConfig(
+                system=replace(config.system, course=name), episodes=config.episodes, seed=config.seed))
+        except (json.JSONDecodeError, KeyError) as error:
+            problem = f"{summary_path} or {settings_path} is unreadable ({error})"
+        if problem is None and summary.get("episodes") != config.episodes:
+            problem = f"{summary_path} holds {summary.get('episodes')} courses, not {config.episodes}"
+        if problem is None:
             kept[name] = summary
         else:
-            log.warning("%s was flown with other settings (system, episodes or seeds): left out of the suite table",
-                        path)
+            log.warning("left out of the suite table: %s", problem)
     return kept
 
 

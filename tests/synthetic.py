@@ -54,3 +54,21 @@ def retrain_in_place(path):
     assert file_digest(path) == before  # the same network, written again with another sidecar
     save_tensors(path, {k: v + 1 if v.is_floating_point() else v for k, v in tensors.items()}, sidecar)
     assert file_digest(path) != before
+
+
+class StepsContingency:
+    """A stand-in contingency for hybrid tests: flies `act_fn(obs)` (default: straight on, slowly) for `steps`
+    steps after each `start`, then says it has finished."""
+
+    finished = False
+
+    def __init__(self, steps: int = 2, act_fn=None) -> None:
+        self.length, self.act_fn = steps, act_fn
+
+    def start(self, obs):
+        self.steps, self.finished = 0, False
+
+    def act(self, obs):
+        self.steps += 1
+        self.finished = self.steps == self.length
+        return self.act_fn(obs) if self.act_fn else np.zeros(3, np.float32)

@@ -349,6 +349,7 @@ def test_a_pilot_with_earlier_frames_sees_each_frame_once_in_the_hybrids_recorde
     from monoavoid.system.closed_loop import fly_hybrid_and_record
     from monoavoid.system.hybrid import HybridPilot
     from monoavoid.weights_io import save_tensors
+    from tests.synthetic import StepsContingency
 
     save_tensors(tmp_path / "h.safetensors", RainbowNet(160 * 2).state_dict(),
                  {"config": asdict(TrainPolicyConfig(history=(2,)))})
@@ -359,18 +360,9 @@ def test_a_pilot_with_earlier_frames_sees_each_frame_once_in_the_hybrids_recorde
         def probability(self, obs, action):
             return 0.9 if int(obs["depth"][0, 1]) in (3, 9, 16) else 0.1
 
-    class TwoSteps:
-        finished = False
-
-        def start(self, obs):
-            self.steps, self.finished = 0, False
-
-        def act(self, obs):
-            self.steps += 1
-            self.finished = self.steps == 2
-            return np.array([0.3, float(np.sign(5 - int(obs["depth"][0, 0]))), 0.0], np.float32)
-
-    hybrid = HybridPilot(pilot, Scheduled(), TwoSteps())
+    back_to_the_middle = StepsContingency(2, lambda obs: np.array([0.3, float(np.sign(5 - int(obs["depth"][0, 0]))),
+                                                                   0.0], np.float32))
+    hybrid = HybridPilot(pilot, Scheduled(), back_to_the_middle)
     env = _Lanes()
     # the first stand-in course the episode lasts 25 steps on (the frame holds the step up to 30)
     seed = next(s for s in range(200) if len(fly_hybrid_and_record(env, hybrid, s, "depth", counterfactual=False)

@@ -103,6 +103,7 @@ def test_ensemble_weights_load_and_fly_as_the_members_mean(tmp_path):
 
 def test_hybrid_feeds_the_predictor_every_step_and_resets_it():
     from monoavoid.system.hybrid import HybridPilot
+    from tests.synthetic import StepsContingency
 
     class Remembering:
         def __init__(self):
@@ -118,17 +119,6 @@ def test_hybrid_feeds_the_predictor_every_step_and_resets_it():
             self.seen.append(("probability", obs["t"]))
             return 0.9 if obs["t"] == 1 else 0.1
 
-    class TwoSteps:
-        finished = False
-
-        def start(self, obs):
-            self.steps, self.finished = 0, False
-
-        def act(self, obs):
-            self.steps += 1
-            self.finished = self.steps == 2
-            return np.zeros(3, np.float32)
-
     class Nominal:
         def reset(self, seed=None):
             pass
@@ -137,7 +127,7 @@ def test_hybrid_feeds_the_predictor_every_step_and_resets_it():
             return np.array([0.75, 0, 0], np.float32)
 
     predictor = Remembering()
-    pilot = HybridPilot(Nominal(), predictor, TwoSteps())
+    pilot = HybridPilot(Nominal(), predictor, StepsContingency(2))
     pilot.reset(0)
     for t in range(4):
         pilot.act({"t": t})

@@ -67,21 +67,11 @@ def test_a_policy_with_a_history_reads_its_episodes_frames(tmp_path):
 
 def test_the_hybrid_shows_a_remembering_pilot_the_steps_the_contingency_flies():
     from monoavoid.system.hybrid import HybridPilot
+    from tests.synthetic import StepsContingency
 
     class Predictor:
         def probability(self, obs, action):
             return 0.9 if obs["t"] == 1 else 0.1
-
-    class TwoSteps:
-        finished = False
-
-        def start(self, obs):
-            self.steps, self.finished = 0, False
-
-        def act(self, obs):
-            self.steps += 1
-            self.finished = self.steps == 2
-            return np.zeros(3, np.float32)
 
     class RememberingNominal:
         def __init__(self):
@@ -98,7 +88,7 @@ def test_the_hybrid_shows_a_remembering_pilot_the_steps_the_contingency_flies():
             return np.array([0.75, 0, 0], np.float32)
 
     nominal = RememberingNominal()
-    pilot = HybridPilot(nominal, Predictor(), TwoSteps())
+    pilot = HybridPilot(nominal, Predictor(), StepsContingency(2))
     pilot.reset(0)
     for t in range(4):
         pilot.act({"t": t})

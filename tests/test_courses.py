@@ -224,6 +224,18 @@ def test_the_documented_example_course_places_a_truck_and_two_posts_in_fog():
     assert config.course.fog_visibility_m == 45 and config.course.name == "example_course"
 
 
+CROWDED = Path(__file__).resolve().parents[1] / "extras" / "courses" / "crowded.toml"
+
+
+def test_the_crowded_fine_tune_course_is_the_family_with_more_obstacles_and_nothing_else_changed():
+    import dataclasses
+
+    crowded, family = load_course(CROWDED).course, load_course("mix").course
+    assert (crowded.car_count, crowded.prop_count, crowded.moving_fraction) == ((6, 12), (1, 5), 0.5)
+    changed = {f.name for f in dataclasses.fields(family) if getattr(family, f.name) != getattr(crowded, f.name)}
+    assert changed == {"name", "car_count", "prop_count", "moving_fraction"}
+
+
 @pytest.mark.slow
 def test_the_example_course_runs_through_evaluate_and_demo_unchanged(tmp_path):
     summary = tmp_path / "eval.json"

@@ -58,6 +58,8 @@ def test_select_policy_flies_every_candidate_and_exports_the_choice(tmp_path):
     assert {row["label"] for row in result["candidates"]} == {"seed0/steps_0002000", "seed0/ema_steps_0002000"}
     assert result["chosen"] == result["candidates"][0]["weights"]
     assert (out / "selection.md").read_text().startswith("| candidate |")
+    assert json.loads((out / "selection.json").read_text())["flown"] == \
+        "2 validation courses of each of paper (course seeds 5,500,000+), 2 a candidate"
     dest = tmp_path / "policy.safetensors"
     assert main(["export-policy", "--snapshot", result["chosen"], "--selection", str(out / "selection.json"),
                  "--dest", str(dest)]) == 0

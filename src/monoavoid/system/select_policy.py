@@ -139,11 +139,17 @@ def select_policy(config: SelectPolicyConfig, progress=print) -> dict:
                      # None unless every course has completions: short easy flights alone must not look short
                      "length_mean": sum(lengths) / len(lengths) if len(lengths) == len(per_course) else None})
     rows.sort(key=rank_key, reverse=True)
-    result = {"config": asdict(config), "rule": SELECTION_RULE,
+    result = {"config": asdict(config), "rule": SELECTION_RULE, "flown": flown(config),
               "chosen": rows[0]["weights"], "candidates": rows, "git_revision": git_revision()}
     atomic_write_text(out / "selection.json", json.dumps(result, indent=2))
     atomic_write_text(out / "selection.md", markdown_table(rows, config.courses))
     return result
+
+
+def flown(config: SelectPolicyConfig) -> str:
+    """The validation courses as flown: the rule's step 2 names its defaults, a run may choose others."""
+    return (f"{config.episodes} validation courses of each of {', '.join(config.courses)} "
+            f"(course seeds {config.seed:,}+), {len(config.courses) * config.episodes} a candidate")
 
 
 def markdown_table(rows: list[dict], courses: tuple[str, ...]) -> str:

@@ -1,4 +1,6 @@
 #!/bin/bash
+# AS RUN (logs/s25e.sh): took over from results/select_ft/queue_s25.sh during the test flight; stopped at 11:06
+# after the suite flights, during policy_mix's bf16 re-flight (its 22 extra episodes not kept).
 # session 25 queue, third part (replaces s25d after its test flight, pid 26661): the fine-tune runs the rule's
 # test but is too slow to ship (docs/policy.md); the machine goes first to issue 19's timed collection round
 # (idle), then to the fine-tune on the suite's three crowded courses (200 each), then policy_mix's bf16 re-flight.

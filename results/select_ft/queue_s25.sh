@@ -1,6 +1,6 @@
 #!/bin/bash
 # AS RUN (logs/s25d.sh): took over from results/select_history/queue_s25.sh while the fine-tune trained; it ran the
-# selection and the test, and was stopped during the test, replaced by results/suite_ft_crowded/queue_s25.sh.
+# selection and the test; its shell was stopped at 09:48 (the test ran to its end), replaced by results/suite_ft_crowded/queue_s25.sh.
 # session 25 queue, second part (replaces s25c after its fine-tune training, pid 24379): the fine-tune's suite
 # selection; if chosen, its test on the 1000 (rule step 4a) and, if that passes, the suite at 200 a course (4b);
 # else policy_mix's bf16 test re-flight to 1000 and the timed collection round if there is time.

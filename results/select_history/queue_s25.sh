@@ -1,5 +1,6 @@
 #!/bin/bash
-# AS RUN (2026-12-25, session 25, logs/s25c.sh): it ran the history training to its end, its selection, and started the
+# AS RUN (2026-12-25, session 25, logs/s25c.sh): it waited for the history training (begun by logs/s25a.sh from the
+# same checkpoint command), ran its selection, and started the
 # fine-tune's training; its shell was stopped at 09:13 (the training ran on) and replaced by results/select_ft/queue_s25.sh,
 # which repeats the lines after the training with a changed plan. Kept as the record of what flew this folder.
 # session 25 queue (replaces s25a/s25b): the history-3 screen's training (already running, pid 22593) and selection;
